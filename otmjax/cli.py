@@ -14,7 +14,7 @@ def _parser():
     r.add_argument("scene", help="scene name (consolidation, terzaghi, ...)")
     r.add_argument("--t-end", type=float, default=None, help="simulated time [s] (default: the scene's)")
     r.add_argument("--integrator", default="leapfrog", help="leapfrog | predictor-corrector")
-    r.add_argument("--stabilization", default="projection", help="projection | stable-pairing | dme | none")
+    r.add_argument("--stabilization", default="adaptive", help="adaptive | projection | stable-pairing | dme | none")
     r.add_argument("--unstabilized", action="store_true", help="stabilization none with the default integrator")
     r.add_argument("--tau0", type=float, default=None, help="stabilization factor τ0 of α = τ0 h/(ρ Vc)")
     r.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",

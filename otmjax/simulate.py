@@ -230,7 +230,7 @@ def simulate(
     dt: float | None = None,
     dt_factor: float = 0.8,
     integrator="leapfrog",
-    stabilization="projection",
+    stabilization="adaptive",
     snapshot_times=None,
     chunk: int = 2000,
     adjoint=None,
@@ -246,7 +246,7 @@ def simulate(
             is refused before the first step unless ``check_cfl=False``. The step is adjusted down so
             that a whole number of steps ends exactly at t_end.
         integrator: "leapfrog" (default, stable undrained) or "predictor-corrector" (the paper's), or an
-            integrator object. stabilization: "projection" (default), "stable-pairing", "dme", "none".
+            integrator object. stabilization: "adaptive" (default), "projection", "stable-pairing", "dme", "none".
         snapshot_times: times at which node/point fields are saved (default: the scene's, plus t_end).
         chunk: steps per jitted ``lax.scan``; checks and progress run between chunks.
         adjoint: ``Plain()`` or ``Checkpointed(chunk)`` / "checkpointed" for reverse mode.

@@ -32,9 +32,13 @@ _EVOLVING = ("u", "v", "a", "a_pw", "pw", "pw_rate", "xp", "H")
 
 
 def step_jacobian(scene: Scene, params: Params, *, integrator="leapfrog", stabilization="none", cfl=0.5):
-    """The amplification matrix d z_{k+1} / d z_k of one step at rest, dt = cfl × h_min/Vc."""
+    """The amplification matrix d z_{k+1} / d z_k of one step at rest, dt = cfl × h_min/Vc.
+
+    The adaptive stabilization is linearized fully on (W = 1): at rest its weight is 0, and its stable
+    window is that of the operator it scales.
+    """
     integ = _integrators.get(integrator)
-    model = build_model(scene, params, _stabilization.get(stabilization))
+    model = build_model(scene, params, _stabilization.get(stabilization).fully_on())
     s0 = initial_state(model, params)
     dt = cfl * critical_time_step(scene, params)
     z0, unravel = ravel_pytree({k: getattr(s0, k) for k in _EVOLVING})

@@ -20,11 +20,24 @@ Each strategy changes two coefficients of the discrete mass balance, with α = �
   lumped (wide) gradient averages out, see only the compact term and are damped. Using the whole ü
   instead (the DME) would leave div div σ' - ρ div ü behind, which is zero only when undrained.
   Measured (REFERENCE E.4 item 7 set-up): early oscillation cut 6.5× at τ0 = 0.5, CFL 0.8.
+- ``adaptive`` (ours, the default): the projection with α scaled by one global weight
+  W = tanh(K / (q0 U_w)) ∈ [0, 1), K = ½ Σ M v² the kinetic energy and U_w = ½ Σ S pw² the energy stored
+  in the compressed pore water (``dynamic_weight``). W ≈ 1 while the response is wave-dominated (K ~ U_w:
+  the undrained regime whose spurious pressure modes the stabilization exists to damp) and W → 0 as it
+  becomes quasi-static consolidation (K ≪ U_w), where Darcy flow governs and the α-terms only bias.
+  Why: in a drained boundary layer thinner than ~2 h the compact-minus-wide difference (~α h² ∇⁴pw) is
+  not small, and with α ≈ 22 τ0 κ (Table 1) it outweighs Darcy flow there: the always-on projection
+  pushes pore pressure from the first node below the drained top to the next (6.2 % late overshoot on
+  the paper's column). W is *global*, a scalar in front of a stable operator, so the stable τ0 window is
+  that of the projection (the harness linearizes with W = 1). Tried and rejected: a per-point weight
+  (unstable: the wide term is not symmetric when α jumps between points) and a nodal-extremum sensor
+  (LME stencils tie within a row, so it only saw cross-row asymmetry).
 """
 
 from __future__ import annotations
 
 import equinox as eqx
+import jax.numpy as jnp
 
 
 class Stabilization(eqx.Module):
@@ -34,18 +47,37 @@ class Stabilization(eqx.Module):
     lap_sign: int = eqx.field(static=True)  # coefficient of -α∇pw in the flux
     acc_sign: int = eqx.field(static=True)  # coefficient of αρ div ü in the source
     projection: bool = eqx.field(static=True)  # add +αρ div(pressure part of ü) to the source
+    # > 0: scale α by dynamic_weight(..., q0=sensor_q0) (the adaptive strategy); 0: α always fully on
+    sensor_q0: float = eqx.field(static=True, default=0.0)
 
     @property
     def uses_alpha(self) -> bool:
         return bool(self.lap_sign or self.acc_sign or self.projection)
+
+    def fully_on(self) -> Stabilization:
+        """The same terms with W = 1: the linear operator whose stability bounds the adaptive one."""
+        return Stabilization(self.name, self.lap_sign, self.acc_sign, self.projection)
 
 
 NONE = Stabilization("none", 0, 0, False)
 DME = Stabilization("dme", -1, -1, False)
 STABLE_PAIRING = Stabilization("stable-pairing", +1, -1, False)
 PROJECTION = Stabilization("projection", +1, 0, True)
+# q0 = 0.01: α is fully on while K > ~0.03 U_w. Measured on the paper's column (benchmarks/column_study.py
+# adaptive): during the waves of the first second K/U_w ~ 0.1-1 (W = 1); at 2 s 8e-4, at 7.5 s 6e-5.
+ADAPTIVE = Stabilization("adaptive", +1, 0, True, sensor_q0=0.01)
 
-STABILIZATIONS = {s.name: s for s in (NONE, DME, STABLE_PAIRING, PROJECTION)}
+STABILIZATIONS = {s.name: s for s in (NONE, DME, STABLE_PAIRING, PROJECTION, ADAPTIVE)}
+
+
+def dynamic_weight(mass, v, storage, pw, q0: float):
+    """W = tanh(K / (q0 U_w)) of the adaptive stabilization: K = ½ Σ_a M_a |v_a|², U_w = ½ Σ_a S_a pw_a².
+
+    Smooth in every argument (gradients through the weight are exact); 0 at rest.
+    """
+    kinetic = 0.5 * jnp.sum(mass[:, None] * v**2)
+    stored = 0.5 * jnp.sum(storage * pw**2)
+    return jnp.tanh(kinetic / jnp.maximum(q0 * stored, jnp.finfo(pw.dtype).tiny))
 
 
 def get(name) -> Stabilization:

@@ -20,7 +20,7 @@ from .lme import cutoff_radius, lme_shape_functions
 from .neighbors import CellGrid, neighbor_table
 from .params import Params
 from .scene import Scene
-from .stabilization import Stabilization
+from .stabilization import Stabilization, dynamic_weight
 from .state import State
 
 
@@ -272,6 +272,8 @@ def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw):
     density = -upw.divergence(s.dN, s.nbr, v)
     if stab.uses_alpha:
         alpha = dme_alpha(params, s, jnp.asarray(sc.point_spacing, pw.dtype))
+        if stab.sensor_q0:
+            alpha = alpha * dynamic_weight(s.mass, v, s.storage, pw, stab.sensor_q0)
         if stab.acc_sign:
             c_acc = c_acc + stab.acc_sign * alpha * s.rho
         if stab.lap_sign:

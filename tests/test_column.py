@@ -19,11 +19,12 @@ def _oscillation(stabilization, t=0.05, **kw):
     return scenes.profile_metrics(scene, params, res.snapshots[-1])
 
 
-def test_projection_cuts_early_oscillation_five_times():
+@pytest.mark.parametrize("stabilization", ["adaptive", "projection"])
+def test_stabilization_cuts_early_oscillation_five_times(stabilization):
     # REFERENCE E.4 item 7: the unstabilized 2-D column alternates high/low near the drained top at early
     # times (measure ~10 at 0.05 s); the issue's bar for our default is a cut of at least 5x.
     none = _oscillation("none")
-    ours = _oscillation("projection")
+    ours = _oscillation(stabilization)
     assert none["oscillation"] > 5.0  # the pathology is there to be cured
     assert ours["oscillation"] < none["oscillation"] / 5.0, (none, ours)
     assert ours["min_pw"] >= -1e-9  # no sign change
@@ -43,17 +44,22 @@ def test_paper_scheme_fails_unstabilized_and_completes_stabilized():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="measured max pw 106.2 Pa: the projection's 6.2 % late overshoot "
-                   "(README, issue 3 note); strict, so a fix shows up as XPASS")
 def test_consolidation_at_7_5_s():
     # Issue bars at 7.5 s: max pw within 3 % of the 100 Pa load, min >= -2 Pa, within 3 Pa of the Terzaghi
-    # ramp solution below 2 m depth.
+    # ramp solution below 2 m depth (goal: below 1 m). Measured with the defaults (adaptive): 1.0289,
+    # 0 Pa, 1.15 Pa, 1.15 Pa; the always-on projection gives 1.062 (it fails the first bar).
     scene, params = scenes.get("consolidation")
     res = otmjax.simulate(scene, params)
     m = scenes.profile_metrics(scene, params, res.snapshots[-1])
     assert abs(m["max_over_load"] - 1) <= 0.03, m
     assert m["min_pw"] >= -2.0
     assert m["err_below_2m"] <= 3.0
+    assert m["err_below_1m"] <= 3.0
+    # and the adaptive weight has faded: quasi-static consolidation, K/U_w ≪ q0 (measured W = 0.006)
+    from otmjax.stabilization import ADAPTIVE, dynamic_weight
+
+    s = res.final
+    assert float(dynamic_weight(s.mass, s.v, s.storage, s.pw, ADAPTIVE.sensor_q0)) < 0.1
 
 
 @pytest.mark.slow

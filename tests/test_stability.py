@@ -36,7 +36,8 @@ def test_stable_pairing_is_stable_inside_its_window():
     assert rho("predictor-corrector", "stable-pairing", 0.2) <= STABLE
 
 
-@pytest.mark.parametrize("stabilization", ["none", "projection"])
+@pytest.mark.parametrize("stabilization", ["none", "projection", "adaptive"])
 def test_leapfrog_is_stable_at_cfl_0_8(stabilization):
     # E.4 item 4: the staggered ordering is stable without stabilization, and ours keeps it stable
+    # (the adaptive one is linearized fully on, W = 1: its weight only scales that operator down)
     assert rho("leapfrog", stabilization, 0.8) <= STABLE
