@@ -166,6 +166,12 @@ def check(table: NeighborTable) -> NeighborTable:
     return table
 
 
+@eqx.filter_jit
+def _search(grid: CellGrid, x_p, x_nodes, radius):
+    """``grid(x_p, x_nodes, radius)`` compiled once per grid (its fields are static) and array shapes."""
+    return grid(x_p, x_nodes, radius)
+
+
 def neighbor_table(
     x_p: Float[ArrayLike, "points dim"],
     x_nodes: Float[ArrayLike, "nodes dim"],
@@ -178,7 +184,7 @@ def neighbor_table(
     x_p, x_nodes = jnp.asarray(x_p), jnp.asarray(x_nodes)
     grid = CellGrid.build(x_nodes, float(np.max(radius)), capacity=1, slack=1.0)
     every = 3 ** x_p.shape[-1] * grid.max_per_cell  # room for all candidates: one search finds them all
-    t = jax.jit(dataclasses.replace(grid, capacity=every).__call__)(x_p, x_nodes, jnp.asarray(radius))
+    t = _search(dataclasses.replace(grid, capacity=every), x_p, x_nodes, jnp.asarray(radius))
     need = int(t.count.max())
     capacity = need if capacity is None else int(capacity)
     keep, pad = min(capacity, every), max(capacity - every, 0)

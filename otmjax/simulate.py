@@ -20,7 +20,7 @@ from .params import validate as _validate_params
 from .scene import Scene
 from .state import State
 from .step import Model, build_model
-from .step import initial_state as _rest_state
+from .step import initial_state as _initial_state
 from .timestep import critical_time_step, diffusion_time_step
 
 
@@ -81,6 +81,12 @@ def _run_chunk(integrator, model, params, state, dt, n):
 
 
 _jit_chunk = eqx.filter_jit(_run_chunk)
+
+
+@eqx.filter_jit
+def _rest_state(model, params, dtype):
+    """The state at rest, compiled once per scene shape (op by op it took ~1 s of every call's set-up)."""
+    return _initial_state(model, params, dtype)
 
 
 def _is_traced(tree) -> bool:

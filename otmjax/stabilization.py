@@ -73,11 +73,15 @@ STABILIZATIONS = {s.name: s for s in (NONE, DME, STABLE_PAIRING, PROJECTION, ADA
 def dynamic_weight(mass, v, storage, pw, q0: float):
     """W = tanh(K / (q0 U_w)) of the adaptive stabilization: K = ½ Σ_a M_a |v_a|², U_w = ½ Σ_a S_a pw_a².
 
-    Smooth in every argument (gradients through the weight are exact); 0 at rest.
+    Smooth where any pore pressure is stored (gradients through the weight are exact); 0 at rest.
     """
     kinetic = 0.5 * jnp.sum(mass[:, None] * v**2)
-    stored = 0.5 * jnp.sum(storage * pw**2)
-    return jnp.tanh(kinetic / jnp.maximum(q0 * stored, jnp.finfo(pw.dtype).tiny))
+    stored = q0 * 0.5 * jnp.sum(storage * pw**2)
+    # no stored energy (at rest, or pw = 0 everywhere): W = 1 if anything moves, else 0. The double
+    # `where` keeps derivatives finite there (K/tiny would give 0·0/0 in forward mode at rest).
+    some = stored > jnp.finfo(pw.dtype).tiny
+    ratio = kinetic / jnp.where(some, stored, 1.0)
+    return jnp.where(some, jnp.tanh(ratio), jnp.where(kinetic > 0, 1.0, 0.0))
 
 
 def get(name) -> Stabilization:

@@ -70,14 +70,20 @@ def build_model(scene: Scene, params: Params, stabilization: Stabilization) -> M
     if scene.probes:
         pos = jnp.asarray(np.array([p for _, p in scene.probes], dtype=float))
         h = _nearest_spacing(scene, np.asarray(pos))
-        table = grid(pos, jnp.asarray(scene.nodes), cutoff_radius(h, float(params.gamma_lme), scene.lme_tol0))
-        shape = lme_shape_functions(pos, jnp.asarray(scene.nodes), table.neighbors, table.mask,
-                                    params.gamma_lme / h**2)
-        probe_N, probe_nbr = shape.N, table.neighbors
+        probe_N, probe_nbr = _probe_weights(grid, pos, jnp.asarray(scene.nodes), h, params.gamma_lme,
+                                            scene.lme_tol0)
     else:
         probe_N = jnp.zeros((0, grid.capacity))
         probe_nbr = jnp.zeros((0, grid.capacity), jnp.int32)
     return Model(scene, stabilization, grid, radius, probe_N, probe_nbr)
+
+
+@eqx.filter_jit
+def _probe_weights(grid, pos, nodes, h, gamma, tol0):
+    """LME weights and neighbours of the probes (compiled once per grid and shapes)."""
+    table = grid(pos, nodes, cutoff_radius(h, gamma, tol0))
+    shape = lme_shape_functions(pos, nodes, table.neighbors, table.mask, gamma / h**2)
+    return shape.N, table.neighbors
 
 
 def _nearest_spacing(scene, pos):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -36,17 +37,25 @@ def diffusion_time_step(model, params: Params, state, iterations: int = 40) -> f
     if stab.lap_sign > 0:
         coeff = coeff + dme_alpha(params, state, jnp.asarray(sc.point_spacing, state.pw.dtype))
     free = ~jnp.asarray(sc.drained)
-
-    @jax.jit
-    def apply(p):
-        flux = coeff[:, None] * upw.gradient(state.dN, state.nbr, p)
-        lap = upw.weak_source_and_flux(state.N, state.dN, state.nbr, state.volume, 0.0 * coeff, flux, sc.n_nodes)
-        return jnp.where(free, lap / state.storage, 0.0)
-
-    p = jnp.where(free, jnp.asarray(np.random.default_rng(0).standard_normal(sc.n_nodes)), 0.0)
-    lam = 0.0
-    for _ in range(iterations):
-        q = apply(p)
-        lam = float(jnp.linalg.norm(q) / jnp.linalg.norm(p))
-        p = q / jnp.linalg.norm(q)
+    p0 = jnp.where(free, jnp.asarray(np.random.default_rng(0).standard_normal(sc.n_nodes)), 0.0)
+    lam = float(_power_iteration(coeff, state.N, state.dN, state.nbr, state.volume, state.storage, free, p0,
+                                 iterations))
     return math.inf if lam == 0.0 else 2.0 / lam
+
+
+@partial(jax.jit, static_argnums=(8,))
+def _power_iteration(coeff, N, dN, nbr, volume, storage, free, p, iterations):
+    """Largest eigenvalue of p ↦ S⁻¹ Σ V ∇N·coeff ∇p (free nodes), compiled once per layout shape."""
+
+    def apply(p):
+        flux = coeff[:, None] * upw.gradient(dN, nbr, p)
+        lap = upw.weak_source_and_flux(N, dN, nbr, volume, 0.0 * coeff, flux, p.shape[0])
+        return jnp.where(free, lap / storage, 0.0)
+
+    def body(_, carry):
+        p, _ = carry
+        q = apply(p)
+        norm_q = jnp.linalg.norm(q)
+        return jnp.where(norm_q > 0, q / norm_q, q), norm_q / jnp.linalg.norm(p)
+
+    return jax.lax.fori_loop(0, iterations, body, (p / jnp.linalg.norm(p), jnp.zeros((), p.dtype)))[1]

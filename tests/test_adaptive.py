@@ -23,6 +23,10 @@ def test_weight_matches_its_definition_and_is_zero_and_smooth_at_rest():
     assert float(dynamic_weight(mass, zero, storage, jnp.zeros(7), 0.01)) == 0.0
     g = jax.grad(lambda v_: dynamic_weight(mass, v_, storage, pw, 0.01))(zero)
     assert np.all(np.isfinite(np.asarray(g)))
+    # forward mode at rest (v = 0, pw = 0), as sweep.sensitivities differentiates from the first step
+    _, tangent = jax.jvp(lambda v_, p_: dynamic_weight(mass, v_, storage, p_, 0.01), (zero, jnp.zeros(7)),
+                         (jnp.ones((7, 2)), jnp.ones(7)))
+    assert float(tangent) == 0.0
 
 
 def test_full_during_waves():
