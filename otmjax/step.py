@@ -259,6 +259,21 @@ def dme_alpha(params: Params, s: State, h):
     return params.tau0 * h / (s.rho * vc)
 
 
+def _wide_gradient(model: Model, s: State, pw, a_pw):
+    """-(1/ρ)× the "wide" pore-pressure gradient of the projection: ü_pw without its boundary term.
+
+    ü_pw = Ms⁻¹ Σ V pw ∇N = Ms⁻¹ (∮ N pw n − Σ V N ∇pw): on a surface that is neither drained (pw = 0) nor
+    fixed (ü_pw zeroed) the boundary term ∮ N pw n ≈ pw_a ∮ N_a n stays, and the projection would treat
+    it as a pressure gradient: on a sealed column it grew as 1.15ⁿ from round-off (measured, any dt, τ0,
+    k). Subtracting it (with the scene's lumped boundary integrals) leaves -Ms⁻¹ Σ V N ∇pw.
+    """
+    sc = model.scene
+    if sc.boundary is None:
+        return a_pw
+    boundary = jnp.asarray(sc.boundary, pw.dtype)
+    return jnp.where(jnp.asarray(sc.fixed), 0.0, a_pw - pw[:, None] * boundary / s.mass[:, None])
+
+
 def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw):
     """Step 8 (Eq. 32): dpw/dt at nodes from the weak mass balance, stabilized; zero on drained nodes.
 
@@ -285,7 +300,7 @@ def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw):
         if stab.lap_sign:
             flux = flux - stab.lap_sign * alpha[:, None] * grad_pw
         if stab.projection:
-            density = density + alpha * s.rho * upw.divergence(s.dN, s.nbr, a_pw)
+            density = density + alpha * s.rho * upw.divergence(s.dN, s.nbr, _wide_gradient(model, s, pw, a_pw))
     density = density + c_acc * upw.divergence(s.dN, s.nbr, a)
     rhs = upw.weak_source_and_flux(s.N, s.dN, s.nbr, s.volume, density, flux, nn)
     return jnp.where(jnp.asarray(sc.drained), 0.0, rhs / s.storage)
