@@ -333,16 +333,26 @@ def simulate(
     while step < n_steps:
         next_snap = min([s for s in snap_steps if s > step], default=n_steps)
         n = min(chunk, next_snap - step)
+        chunk_start = state
         state, rec = runner(integ, model, params, state, dt, n)
         records.append(rec)
         step += n
         if not traced:
             failure = _check(model, params, state)
             if failure is not None:
-                diverged_at = _first_bad(rec, first_step + step - n, _magnitude_limits(model, params)[0])
+                step0 = first_step + step - n
+                diverged_at = _first_bad(rec, step0, _magnitude_limits(model, params)[0])
+                found = _replay(integ, model, params, chunk_start, dt, diverged_at["step"] - step0)
+                if found is not None:  # the first check that failed, on the state where it failed
+                    failure, k, bad, last_good = found
+                    diverged_at = {"step": step0 + k, "t": float(bad.t)}
+                    state = bad
                 diverged_at.update(check=failure.check, **failure.where)
                 report = (f"diverged at step {diverged_at['step']}, t = {diverged_at['t']:.6g} s: "
                           f"{failure.check} check failed: {failure.message}")
+                hint = _stale_dt_hint(model, params, chunk_start if found is None else last_good, dt)
+                if hint:
+                    report += f". {hint}"
                 snapshots.append(_snapshot(model, state))
                 break
             if step in snap_steps:
@@ -377,6 +387,43 @@ def _checkpointed_chunk(integrator, model, params, state, dt, n):
 
 
 _jit_checkpointed_chunk = eqx.filter_jit(_checkpointed_chunk)
+
+
+REPLAY_WINDOW = 64  # steps before the first bad record re-run one at a time to find the first failed check
+
+
+def _replay(integrator, model, params, state, dt, k_bad):
+    """Re-run a failed chunk from its first state and check after each of the ``REPLAY_WINDOW`` steps up to
+    the first bad record (step k_bad of the chunk): (failure, step in chunk, state, the state before), or
+    None.
+
+    The chunk's last state is usually all NaN, which hides *why* (pores closed, neighbour overflow, LME)
+    and where; the check that fails first on the replayed states says it.
+    """
+    lead = max(k_bad - REPLAY_WINDOW, 0)
+    if lead:
+        state = _jit_chunk(integrator, model, params, state, dt, lead)[0]
+    for k in range(lead + 1, k_bad + 1):
+        before, state = state, _jit_chunk(integrator, model, params, state, dt, 1)[0]
+        failure = _check(model, params, state)
+        if failure is not None:
+            return failure, k, state, before
+    return None
+
+
+def _stale_dt_hint(model, params, s, dt) -> str:
+    """A sentence when dt exceeds the CFL bound of the deformed state s (compaction stiffens and shrinks)."""
+    J, n = np.asarray(s.J), np.asarray(s.n)
+    if not (np.all(np.isfinite(J)) and np.all(J > 0) and np.all(n > 0)):
+        return ""
+    rho = n * float(params.rho_w) + (1 - n) * float(params.rho_s)
+    vc = np.sqrt((float(params.constrained_modulus) + float(params.Kw) / n) / rho)
+    h = np.asarray(model.scene.point_spacing) * J ** (1.0 / model.scene.dim)
+    bound = float(np.min(h / vc))
+    if dt <= bound:
+        return ""
+    return (f"dt = {dt:.4g} s exceeds the CFL bound of the deformed state, {bound:.4g} s (the bound is checked "
+            "at t = 0; compaction shrinks h and raises Kw/n): use a smaller dt or dt_factor")
 
 
 def _first_bad(rec, step0, pw_limit):

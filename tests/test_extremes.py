@@ -93,3 +93,18 @@ def test_load_needing_closed_pores_does_not_complete():
     assert at is not None and res.info["steps_run"] < res.info["n_steps"]
     before = np.stack([np.asarray(p["pw"])[: at["step"] - 1] for p in res.probes.values()])
     assert np.isfinite(before).all()
+    # the cause is named, though the chunk's last state is all NaN: the failed chunk is replayed and the
+    # J guard fires one step before the NaN (the same step and point as a run with chunk=1: measured 888, 23)
+    assert at["check"] == "pores closed" and "point" in at, res.info["report"]
+    one = otmjax.simulate(scene, params, t_end=0.07, dt_factor=0.2, chunk=1)
+    assert one.info["diverged_at"]["step"] == at["step"] and one.info["diverged_at"]["point"] == at["point"]
+
+
+def test_compaction_beyond_the_initial_cfl_bound_is_explained():
+    # Ehlers-Eipper under 2 E at the default dt: compaction shrinks h ∝ J^(1/2) and raises Kw/n, so the
+    # CFL bound of the deformed state falls below the dt chosen at t = 0; the report must say so.
+    scene, params = scenes.get("consolidation", **COLUMN, k=1e-3, Kw=2.2e8, load=8e6, load_history=Ramp(0.1),
+                               capacity_slack=2.0)
+    res = otmjax.simulate(scene, params, t_end=0.5, chunk=100)
+    assert res.info["diverged_at"] is not None
+    assert "exceeds the CFL bound of the deformed state" in res.info["report"], res.info["report"]
