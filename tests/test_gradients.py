@@ -19,7 +19,7 @@ from otmjax.sweep import time_step, traced_run
 # takes ~10³ CFL steps: c_v = 1.7 m²/s, T_v = 0.45 at t_end); load ramped over 0.05 s, so waves ring too.
 PARAMS = terzaghi_params().replace(Kw=1e7)
 SCENE = scenes.column(PARAMS, height=2.0, width=0.5, spacing=0.25, probe_depths=(0.5, 1.0, 2.0),
-                      load_history=Ramp(0.05), name="grad-column")
+                      load_history=Ramp(0.05), name="grad-column", remap_every=1)
 T_END = 1.05
 DT = time_step(SCENE, [PARAMS], {})  # fixed, so that E (which moves the CFL bound) is differentiable
 FIELDS = ("k", "tau0", "E")
@@ -63,7 +63,7 @@ def plain_grad():
 
 
 def test_run_is_long_and_remapped():
-    assert SCENE.remap_every == 1  # LME re-mapped every step (the default)
+    assert SCENE.remap_every == 1  # LME re-mapped every step (asked for: the column default is 10)
     assert len(REF["z=1"]) >= 1000, len(REF["z=1"])
 
 

@@ -29,7 +29,8 @@ def column(
     points_per_cell: int = 1,
     probe_depths=(0.25, 0.5, 1.0, 2.0, 5.0, 10.0),
     snapshot_times=(),
-    neighbor_every: int = 100,
+    remap_every: int = 10,
+    neighbor_every: int = 10,
     capacity_slack: float = 1.1,
     **scene_options,
 ) -> Scene:
@@ -39,9 +40,12 @@ def column(
     ``spacing``: a float (uniform) or ((length, spacing), ...) segments from the base up.
     ``width_spacing``: horizontal spacing (default: the finest vertical spacing).
     Probes ``z=<depth>`` sit on the centre line at the given depths below the top.
-    ``neighbor_every``: neighbour search every this many re-maps (LME is re-mapped every step); a column
-    deforms by far less than a nodal spacing, so the default searches every 100 steps and leaves 10 %
-    spare neighbour slots (``capacity_slack``; overflow would be reported).
+    ``remap_every``: LME re-map cadence in steps; ``neighbor_every``: neighbour search every this many
+    re-maps. A column deforms by far less than a nodal spacing, so the defaults re-map every 10 steps,
+    search every 100 and leave 10 % spare neighbour slots (``capacity_slack``; overflow would be
+    reported). Measured on the paper's column to 7.5 s: re-mapping every 10 steps instead of every step
+    changes max pw and the errors against Terzaghi by < 1e-7 relative and runs 3× faster
+    (benchmarks/results/column_adaptive.json); pass ``remap_every=1`` for large deformation.
     """
     from ..materials import EhlersEipper
 
@@ -75,7 +79,7 @@ def column(
         point_spacing=spacing_p, fixed=fixed, drained=top, traction=traction,
         boundary=boundary,
         material=material or EhlersEipper(), load_history=load_history, probes=probes,
-        snapshot_times=tuple(snapshot_times), t_end=t_end, neighbor_every=neighbor_every,
+        snapshot_times=tuple(snapshot_times), t_end=t_end, remap_every=remap_every, neighbor_every=neighbor_every,
         capacity_slack=capacity_slack, profile_x=_nearest(xs, width / 2.0), **scene_options,
     )
 
