@@ -3,6 +3,7 @@
     python -m benchmarks.column_study combos      # the README table
     python -m benchmarks.column_study tau0        # stable-τ0 window per CFL (spectral radius) + accuracy
     python -m benchmarks.column_study terzaghi    # D.1 Terzaghi set at T_v ≈ 0.3 (relative L2 error)
+    python -m benchmarks.column_study adaptive    # the adaptive weight's q0, CFL and re-map cadence
 
 Writes benchmarks/results/column_<mode>.json and a PNG beside it; prints a markdown table.
 """
@@ -63,7 +64,7 @@ HEADER = ("| integrator | stabilization | τ0 | CFL | t = 0.05 s | t = 0.5 s | t
 def combos(tau0=0.5, cfl=0.8):
     rows = []
     for integ in ("leapfrog", "predictor-corrector"):
-        for stab in ("none", "projection", "stable-pairing", "dme"):
+        for stab in ("none", "adaptive", "projection", "stable-pairing", "dme"):
             rows.append(run_column(integ, stab, tau0, cfl))
             print(_fmt(rows[-1]), flush=True)
     return rows
@@ -92,7 +93,7 @@ def tau0_sweep():
 
 def terzaghi():
     rows = []
-    for integ, stab in (("leapfrog", "projection"), ("leapfrog", "none")):
+    for integ, stab in (("leapfrog", "adaptive"), ("leapfrog", "projection"), ("leapfrog", "none")):
         scene, params = scenes.get("terzaghi")
         res = otmjax.simulate(scene, params, integrator=integ, stabilization=stab, chunk=5000)
         depth, pw = depth_profile(scene, res.snapshots[-1])
@@ -129,6 +130,20 @@ def plot(rows, path):
     fig.savefig(path, dpi=110)
 
 
+def adaptive_sweep():
+    """The adaptive stabilization's knobs on the paper's column: q0 (CFL 0.8), CFL, LME re-map cadence."""
+    from otmjax.stabilization import ADAPTIVE, Stabilization
+
+    rows = []
+    for q0, cfl, remap in ((0.003, 0.8, 1), (0.01, 0.8, 1), (0.03, 0.8, 1), (0.01, 0.5, 1), (0.01, 0.8, 10)):
+        stab = Stabilization("adaptive", ADAPTIVE.lap_sign, ADAPTIVE.acc_sign, ADAPTIVE.projection, sensor_q0=q0)
+        row = run_column("leapfrog", stab, 0.5, cfl, remap_every=remap)
+        row.update(stabilization=f"adaptive q0={q0:g} remap={remap}", q0=q0, remap_every=remap)
+        print(_fmt(row), f"{row['wall_s']:.0f} s", flush=True)
+        rows.append(row)
+    return rows
+
+
 def main(argv=None):
     mode = (argv or sys.argv[1:] or ["combos"])[0]
     OUT.mkdir(exist_ok=True)
@@ -142,6 +157,9 @@ def main(argv=None):
         plot(result["runs"], OUT / "column_tau0.png")
     elif mode == "terzaghi":
         result["rows"] = terzaghi()
+    elif mode == "adaptive":
+        print(HEADER)
+        result["rows"] = adaptive_sweep()
     (OUT / f"column_{mode}.json").write_text(json.dumps(result, indent=1))
 
 
