@@ -4,6 +4,7 @@
     python -m benchmarks.column_study tau0        # stable-τ0 window per CFL (spectral radius) + accuracy
     python -m benchmarks.column_study terzaghi    # D.1 Terzaghi set at T_v ≈ 0.3 (relative L2 error)
     python -m benchmarks.column_study adaptive    # the adaptive weight's q0, CFL and re-map cadence
+    python -m benchmarks.column_study speed       # wall time of the paper's column to 7.5 s, with its bars
 
 Writes benchmarks/results/column_<mode>.json and a PNG beside it; prints a markdown table.
 """
@@ -144,6 +145,27 @@ def adaptive_sweep():
     return rows
 
 
+def speed(repeats=3):
+    """Wall time of the default run of the paper's column to 7.5 s: a warm-up (compile), then the median of
+    ``repeats`` runs, with the issue's accuracy bars evaluated on each run."""
+    scene, params = scenes.get("consolidation")
+    walls, loop_walls = [], []
+    for k in range(repeats + 1):
+        start = time.perf_counter()
+        res = otmjax.simulate(scene, params, chunk=20000)
+        wall = time.perf_counter() - start
+        m = scenes.profile_metrics(scene, params, res.snapshots[-1])
+        print(f"run {k}: {wall:.2f} s ({res.info['n_steps']} steps), max/load {m['max_over_load']:.4f}, "
+              f"err > 1 m {m['err_below_1m']:.3f} Pa", flush=True)
+        (walls if k else loop_walls).append(wall)
+        if k:
+            loop_walls.append(res.info["wall_time_s"])
+    return {"n_steps": res.info["n_steps"], "first_run_s": loop_walls[0], "wall_s": walls,
+            "median_wall_s": float(np.median(walls)), "us_per_step": 1e6 * float(np.median(walls)) / res.info["n_steps"],
+            "metrics_7_5s": m, "remap_every": scene.remap_every, "neighbor_every": scene.neighbor_every,
+            "stabilization": res.info["stabilization"], "integrator": res.info["integrator"]}
+
+
 def main(argv=None):
     mode = (argv or sys.argv[1:] or ["combos"])[0]
     OUT.mkdir(exist_ok=True)
@@ -157,6 +179,8 @@ def main(argv=None):
         plot(result["runs"], OUT / "column_tau0.png")
     elif mode == "terzaghi":
         result["rows"] = terzaghi()
+    elif mode == "speed":
+        result.update(speed())
     elif mode == "adaptive":
         print(HEADER)
         result["rows"] = adaptive_sweep()

@@ -83,6 +83,33 @@ def _run_chunk(integrator, model, params, state, dt, n):
 _jit_chunk = eqx.filter_jit(_run_chunk)
 
 
+def _run_chunk_dynamic(integrator, model, params, state, dt, n, capacity: int):
+    """``n`` steps (a traced count, ≤ ``capacity``): one compilation serves every chunk length.
+
+    The records fill the first n rows of (capacity, …) buffers. A while loop, so not reverse-mode
+    differentiable: used when nothing is traced; ``_run_chunk`` (a scan) otherwise.
+    """
+    rec0 = jax.eval_shape(lambda s: (s.t,) + _probe_values(model, s), state)
+    buf = jax.tree_util.tree_map(lambda r: jnp.zeros((capacity,) + r.shape, r.dtype), rec0)
+
+    def body(i, carry):
+        s, buf = carry
+        s = integrator.step(model, params, s, dt)
+        rec = (s.t,) + _probe_values(model, s)
+        return s, jax.tree_util.tree_map(lambda b, r: b.at[i].set(r), buf, rec)
+
+    return jax.lax.fori_loop(0, n, body, (state, buf))
+
+
+_jit_dynamic_chunk = eqx.filter_jit(_run_chunk_dynamic)
+
+
+def _advance(integrator, model, params, state, dt, n, capacity):
+    """(state after n steps, records) on the host path: compiled once per capacity, whatever n."""
+    state, buf = _jit_dynamic_chunk(integrator, model, params, state, dt, jnp.asarray(n, jnp.int32), capacity)
+    return state, jax.tree_util.tree_map(lambda b: b[:n], buf)
+
+
 @eqx.filter_jit
 def _rest_state(model, params, dtype):
     """The state at rest, compiled once per scene shape (op by op it took ~1 s of every call's set-up)."""
@@ -322,7 +349,11 @@ def simulate(
     snaps_req = sorted(set(scene.snapshot_times if snapshot_times is None else snapshot_times) | {t_end})
     snap_steps = sorted({round((ts - t0) / dt) for ts in snaps_req if t0 - 0.5 * dt < ts <= t_end + 0.5 * dt})
 
-    runner = _jit_checkpointed_chunk if isinstance(adjoint, Checkpointed) else _jit_chunk
+    if traced:  # scans: reverse mode needs a static trip count
+        runner = _jit_checkpointed_chunk if isinstance(adjoint, Checkpointed) else _jit_chunk
+    else:  # one compilation for every chunk length (snapshots and the last chunk cut chunks short)
+        def runner(integ_, model_, params_, state_, dt_, n_):
+            return _advance(integ_, model_, params_, state_, dt_, n_, chunk)
 
     records, snapshots = [], []
     if 0 in snap_steps:
@@ -342,7 +373,7 @@ def simulate(
             if failure is not None:
                 step0 = first_step + step - n
                 diverged_at = _first_bad(rec, step0, _magnitude_limits(model, params)[0])
-                found = _replay(integ, model, params, chunk_start, dt, diverged_at["step"] - step0)
+                found = _replay(integ, model, params, chunk_start, dt, diverged_at["step"] - step0, chunk)
                 if found is not None:  # the first check that failed, on the state where it failed
                     failure, k, bad, last_good = found
                     diverged_at = {"step": step0 + k, "t": float(bad.t)}
@@ -392,7 +423,7 @@ _jit_checkpointed_chunk = eqx.filter_jit(_checkpointed_chunk)
 REPLAY_WINDOW = 64  # steps before the first bad record re-run one at a time to find the first failed check
 
 
-def _replay(integrator, model, params, state, dt, k_bad):
+def _replay(integrator, model, params, state, dt, k_bad, capacity):
     """Re-run a failed chunk from its first state and check after each of the ``REPLAY_WINDOW`` steps up to
     the first bad record (step k_bad of the chunk): (failure, step in chunk, state, the state before), or
     None.
@@ -402,9 +433,9 @@ def _replay(integrator, model, params, state, dt, k_bad):
     """
     lead = max(k_bad - REPLAY_WINDOW, 0)
     if lead:
-        state = _jit_chunk(integrator, model, params, state, dt, lead)[0]
+        state = _advance(integrator, model, params, state, dt, lead, capacity)[0]
     for k in range(lead + 1, k_bad + 1):
-        before, state = state, _jit_chunk(integrator, model, params, state, dt, 1)[0]
+        before, state = state, _advance(integrator, model, params, state, dt, 1, capacity)[0]
         failure = _check(model, params, state)
         if failure is not None:
             return failure, k, state, before

@@ -1,0 +1,90 @@
+"""The fast paths against straightforward versions written here (float64, round-off agreement).
+
+Issue 7: closed-form 2×2 Newton solves with early exit in the LME, one-scatter assemblies and the
+one-compilation (while-loop) chunk runner must give the results of the plain formulas.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import otmjax
+from otmjax import scenes, upw
+from otmjax.layouts import axis, rectangle
+from otmjax.lme import cutoff_radius, lme_shape_functions
+from otmjax.simulate import _run_chunk
+from otmjax.stabilization import get as get_stabilization
+from otmjax.step import build_model, initial_state
+from otmjax.integrators import get as get_integrator
+
+
+def _lme_reference(x, nodes, beta):
+    """Plain LME: Newton on log Z over *all* nodes with numpy's general solve, N and ∇N by the formula
+    ∇N_a = -N_a J⁻¹ (x - x_a) (Arroyo & Ortiz 2006, Eq. 25)."""
+    lam = np.zeros(2)
+    d = x - nodes  # (n, 2)
+    for _ in range(100):
+        f = -beta * (d**2).sum(1) + d @ lam
+        w = np.exp(f - f.max())
+        N = w / w.sum()
+        r = N @ d
+        J = (N[:, None, None] * d[:, :, None] * d[:, None, :]).sum(0) - np.outer(r, r)
+        lam -= np.linalg.solve(J, r)
+        if np.linalg.norm(r) < 1e-14:
+            break
+    dN = -N[:, None] * (np.linalg.solve(J, d.T).T)
+    return N, dN
+
+
+def test_lme_matches_a_plain_dense_newton():
+    # Reference: the same neighbour set, numpy's general solve, Newton to |r| < 1e-14 m. The fast path
+    # (closed-form 2×2 solves, trust region, early exit at |r| < 1e-10 m, one last Newton step) must agree to
+    # ~1e-12: the final step squares the 1e-10 residual.
+    a = axis(1.0, length=6.0)
+    nodes = np.asarray(rectangle(a, a).nodes)
+    rng = np.random.default_rng(3)
+    x = rng.uniform(2.0, 4.0, (20, 2))
+    gamma = 1.8
+    radius = float(cutoff_radius(1.0, gamma))
+    K = 40
+    dist = np.linalg.norm(x[:, None] - nodes[None], axis=-1)
+    order = np.argsort(dist, axis=1)[:, :K]
+    mask = np.take_along_axis(dist, order, 1) <= radius
+    shape = lme_shape_functions(jnp.asarray(x), jnp.asarray(nodes), jnp.asarray(np.where(mask, order, 0)),
+                                jnp.asarray(mask), jnp.asarray(gamma))
+    for p in range(len(x)):
+        near = order[p][mask[p]]
+        N_ref, dN_ref = _lme_reference(x[p], nodes[near], gamma)
+        assert np.abs(np.asarray(shape.N[p])[mask[p]] - N_ref).max() < 1e-12
+        assert np.abs(np.asarray(shape.dN[p])[mask[p]] - dN_ref).max() < 1e-12
+
+
+def test_one_scatter_assembly_matches_a_loop():
+    rng = np.random.default_rng(0)
+    P, K, n = 30, 7, 25
+    nbr = rng.integers(0, n, (P, K))
+    vals = rng.standard_normal((P, K, 3))
+    ref = np.zeros((n, 3))
+    for p in range(P):
+        for k in range(K):
+            ref[nbr[p, k]] += vals[p, k]
+    out = np.asarray(upw.scatter(jnp.asarray(vals), jnp.asarray(nbr), n))
+    assert np.abs(out - ref).max() < 1e-13
+
+
+def test_one_compilation_chunk_runner_matches_the_scan():
+    # simulate (not traced) runs chunks as a while loop of traced length; reverse mode uses lax.scan. Same
+    # formulas, compiled apart: rounding differs, and the LME Newton's early exit (|r| < 1e-10 m) turns a
+    # rounding difference into a different iteration count now and then, i.e. N moves by ~1e-10. The
+    # leapfrog carries such differences without growth: measured 1.5e-9 (none) and 1.7e-9 (adaptive) of
+    # max|pw| after 271 steps, whatever the chunk length; 1e-8 leaves room, 1e-6 would be a real change.
+    scene, params = scenes.get("consolidation", height=4.0, spacing=((3.0, 0.5), (1.0, 0.25)))
+    res = otmjax.simulate(scene, params, t_end=0.01, chunk=37, snapshot_times=())
+    model = build_model(scene, params, get_stabilization("adaptive"))
+    s0 = initial_state(model, params)
+    state, rec = jax.jit(lambda s: _run_chunk(get_integrator("leapfrog"), model, params, s, res.info["dt"],
+                                              res.info["n_steps"]))(s0)
+    scale = float(np.max(np.abs(np.asarray(state.pw))))
+    assert scale > 0
+    assert float(np.max(np.abs(np.asarray(state.pw) - np.asarray(res.final.pw)))) <= 1e-8 * scale
+    assert np.allclose(np.asarray(rec[0]), np.asarray(res.times), rtol=1e-13, atol=0)
