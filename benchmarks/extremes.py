@@ -1,5 +1,5 @@
 """Stability at the edges of parameter space, on a small consolidation column (2 m × 1 m, 0.25 m spacing,
-Table 1 parameters unless stated, leapfrog + projection, float64).
+Table 1 parameters unless stated, leapfrog + the default adaptive stabilization, float64).
 
     python -m benchmarks.extremes            # every case (~6 min on 2 cores); writes benchmarks/results/
     python -m benchmarks.extremes k dt       # only some groups (k, Kw, nu, dt, compaction, sealed); writes /tmp/
@@ -92,7 +92,7 @@ def _thin(a, n=150):
 
 
 def run_case(group, case, value, *, overrides=None, t_end=T_END, column=None, dt=None, dt_rel=None,
-             n_dt=None, check_cfl=True, dt_factor=0.8, chunk=500, stabilization="projection",
+             n_dt=None, check_cfl=True, dt_factor=0.8, chunk=500, stabilization="adaptive",
              scene_edit=None, snapshot_times=None):
     """One run, never raising: a row of the table plus histories for the plot."""
     row = {"group": group, "case": case, "value": value, "overrides": {k: (v if isinstance(v, (int, float, str))
@@ -197,7 +197,7 @@ def group_dt(n_steps=3000):
     for row in rows:
         try:
             if row["value"] not in rho:
-                rho[row["value"]] = spectral_radius(small, p, integrator="leapfrog", stabilization="projection",
+                rho[row["value"]] = spectral_radius(small, p, integrator="leapfrog", stabilization="adaptive",
                                                     cfl=row["value"])
             row["spectral_radius"] = rho[row["value"]]
         except Exception as err:  # noqa: BLE001 - one failed harness call must not stop the script
@@ -239,17 +239,17 @@ def group_compaction(t_end=0.5):
 
 
 def group_sealed():
-    """Two undrained (k = 1e-12) columns the default stabilization does not handle: a sealed column (no
+    """Two undrained (k = 1e-12) columns: a sealed column (no
     drained node: an undrained oedometer, pw = B·load everywhere) and a column with compressible water
     (Kw = 2.2e6 Pa: B = 0.54) whose drained top leaks through the α-terms."""
     def seal(sc):
         return dataclasses.replace(sc, drained=np.zeros_like(sc.drained), name="sealed")
 
     rows = [run_case("extra", f"sealed column, {stab}", stab, overrides={"k": 1e-12}, scene_edit=seal,
-                     stabilization=stab, chunk=100) for stab in ("projection", "stable-pairing", "none")]
+                     stabilization=stab, chunk=100) for stab in ("adaptive", "projection", "stable-pairing", "none")]
     rows += [run_case("extra", f"Kw = 2.2e6, k = 1e-12, {stab}", stab, overrides={"k": 1e-12, "Kw": 2.2e6},
                       column={"load_history": Ramp(0.2)}, t_end=2.0, stabilization=stab, chunk=100)
-             for stab in ("projection", "stable-pairing", "none")]
+             for stab in ("adaptive", "projection", "stable-pairing", "none")]
     return rows
 
 

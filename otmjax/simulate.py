@@ -105,8 +105,10 @@ _jit_dynamic_chunk = eqx.filter_jit(_run_chunk_dynamic)
 
 
 def _advance(integrator, model, params, state, dt, n, capacity):
-    """(state after n steps, records) on the host path: compiled once per capacity, whatever n."""
-    state, buf = _jit_dynamic_chunk(integrator, model, params, state, dt, jnp.asarray(n, jnp.int32), capacity)
+    """(state after n steps, records) on the host path: compiled once per capacity, whatever n and dt (both
+    traced; dt in the state's dtype, so a float32 run stays float32)."""
+    state, buf = _jit_dynamic_chunk(integrator, model, params, state, jnp.asarray(dt, state.t.dtype),
+                                    jnp.asarray(n, jnp.int32), capacity)
     return state, jax.tree_util.tree_map(lambda b: b[:n], buf)
 
 
@@ -343,6 +345,7 @@ def simulate(
         adjoint = {"plain": Plain(), "checkpointed": Checkpointed()}[adjoint]
     if isinstance(adjoint, Checkpointed):
         chunk = adjoint.chunk or max(1, int(math.sqrt(n_steps)))
+    capacity = max(1, int(chunk))  # the host path's record buffers: one compilation whatever n_steps
     chunk = max(1, min(int(chunk), n_steps))
 
     first_step = 0 if initial_state is None else int(initial_state.step)
@@ -353,7 +356,7 @@ def simulate(
         runner = _jit_checkpointed_chunk if isinstance(adjoint, Checkpointed) else _jit_chunk
     else:  # one compilation for every chunk length (snapshots and the last chunk cut chunks short)
         def runner(integ_, model_, params_, state_, dt_, n_):
-            return _advance(integ_, model_, params_, state_, dt_, n_, chunk)
+            return _advance(integ_, model_, params_, state_, dt_, n_, capacity)
 
     records, snapshots = [], []
     if 0 in snap_steps:
@@ -373,7 +376,7 @@ def simulate(
             if failure is not None:
                 step0 = first_step + step - n
                 diverged_at = _first_bad(rec, step0, _magnitude_limits(model, params)[0])
-                found = _replay(integ, model, params, chunk_start, dt, diverged_at["step"] - step0, chunk)
+                found = _replay(integ, model, params, chunk_start, dt, diverged_at["step"] - step0, capacity)
                 if found is not None:  # the first check that failed, on the state where it failed
                     failure, k, bad, last_good = found
                     diverged_at = {"step": step0 + k, "t": float(bad.t)}
