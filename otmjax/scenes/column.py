@@ -29,8 +29,8 @@ def column(
     points_per_cell: int = 1,
     probe_depths=(0.25, 0.5, 1.0, 2.0, 5.0, 10.0),
     snapshot_times=(),
-    remap_every: int = 10,
-    neighbor_every: int = 10,
+    remap_every: int = 20,
+    neighbor_every: int = 5,
     capacity_slack: float = 1.1,
     **scene_options,
 ) -> Scene:
@@ -41,11 +41,12 @@ def column(
     ``width_spacing``: horizontal spacing (default: the finest vertical spacing).
     Probes ``z=<depth>`` sit on the centre line at the given depths below the top.
     ``remap_every``: LME re-map cadence in steps; ``neighbor_every``: neighbour search every this many
-    re-maps. A column deforms by far less than a nodal spacing, so the defaults re-map every 10 steps,
+    re-maps. A column deforms by far less than a nodal spacing, so the defaults re-map every 20 steps,
     search every 100 and leave 10 % spare neighbour slots (``capacity_slack``; overflow would be
-    reported). Measured on the paper's column to 7.5 s: re-mapping every 10 steps instead of every step
-    changes max pw and the errors against Terzaghi by < 1e-7 relative and runs 3× faster
-    (benchmarks/results/column_adaptive.json); pass ``remap_every=1`` for large deformation.
+    reported). Measured on the paper's column to 7.5 s: re-mapping every 10 or 20 steps instead of every
+    step changes max pw and the errors against Terzaghi by < 1e-7 relative; the run takes 97 s every
+    step, 33 s every 10 (loaded machine), 20.2 s every 10 and 18.7 s every 20 (quiet machine);
+    pass ``remap_every=1`` for large deformation.
     """
     from ..materials import EhlersEipper
 
