@@ -283,7 +283,8 @@ def simulate(
         integrator: "leapfrog" (default, stable undrained) or "predictor-corrector" (the paper's), or an
             integrator object. stabilization: "adaptive" (default), "projection", "stable-pairing", "dme", "none".
         snapshot_times: times at which node/point fields are saved (default: the scene's, plus t_end).
-        chunk: steps per jitted ``lax.scan``; checks and progress run between chunks.
+        chunk: steps per compiled chunk (a while loop of traced length, or a ``lax.scan`` when
+            differentiating); checks and progress run between chunks.
         adjoint: ``Plain()`` or ``Checkpointed(chunk)`` / "checkpointed" for reverse mode.
         progress: print steps/s and ETA to stderr between chunks.
         dtype: float dtype of the state (default: float64 when x64 is enabled); float64 with x64 off is
