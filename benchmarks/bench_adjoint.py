@@ -49,7 +49,7 @@ def child(mode: str, n_steps: int) -> dict:
 
     params = terzaghi_params().replace(Kw=1e7)
     scene = scenes.column(params, height=2.0, width=0.5, spacing=0.25, probe_depths=(0.5, 1.0, 2.0),
-                          load_history=Ramp(0.05), name="adjoint-column")
+                          load_history=Ramp(0.05), name="adjoint-column", remap_every=1)  # as measured
     dt = time_step(scene, [params], {})
     adjoint = otmjax.Checkpointed() if mode == "checkpointed" else otmjax.Plain()
 

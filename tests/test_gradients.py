@@ -63,7 +63,7 @@ def plain_grad():
 
 
 def test_run_is_long_and_remapped():
-    assert SCENE.remap_every == 1  # LME re-mapped every step (asked for: the column default is 10)
+    assert SCENE.remap_every == 1  # LME re-mapped every step (asked for: the column default is 20)
     assert len(REF["z=1"]) >= 1000, len(REF["z=1"])
 
 
