@@ -3,7 +3,7 @@
     python -m benchmarks.scaling [--sizes 100,1000,6400,25600,102400] [--dtype float64|float32]
 
 A square block (Table 1 soil, Ehlers–Eipper, drained top, pressure load) on a uniform grid with one point
-per cell; the leapfrog step with the projection stabilization. Per size: µs per point-step with the LME
+per cell; the leapfrog step with the default (adaptive) stabilization. Per size: µs per point-step with the LME
 re-mapped every step (neighbour search every 10 steps), with re-map but a search every step, and without
 re-mapping; and the parts (LME, neighbour search, stress, assembly = forces + pressure rate) timed alone.
 Median of 5 runs after a warm-up; compile time reported apart. JSON + PNG in benchmarks/results/.
@@ -47,10 +47,12 @@ def measure(n_side, steps):
     from otmjax.step import acceleration, beta_of, build_model, embed3, initial_state, pressure_rate
 
     row = {}
-    for label, opts in (("remap", {"neighbor_every": 10}), ("remap_search_every_step", {"neighbor_every": 1}),
+    # remap_every given explicitly: the column builder's default (every 20 steps) is a column's choice
+    for label, opts in (("remap", {"remap_every": 1, "neighbor_every": 10}),
+                        ("remap_search_every_step", {"remap_every": 1, "neighbor_every": 1}),
                         ("no_remap", {"remap_every": 0})):
         scene, params = block(n_side, **opts)
-        model = build_model(scene, params, stabilization.get("projection"))
+        model = build_model(scene, params, stabilization.get("adaptive"))
         state = initial_state(model, params)
         integ = integrators.get("leapfrog")
         dt = 1e-5
