@@ -149,19 +149,17 @@ def speed(repeats=3):
     """Wall time of the default run of the paper's column to 7.5 s: a warm-up (compile), then the median of
     ``repeats`` runs, with the issue's accuracy bars evaluated on each run."""
     scene, params = scenes.get("consolidation")
-    walls, loop_walls = [], []
+    walls = []
     for k in range(repeats + 1):
         start = time.perf_counter()
         res = otmjax.simulate(scene, params, chunk=20000)
-        wall = time.perf_counter() - start
+        walls.append(time.perf_counter() - start)
         m = scenes.profile_metrics(scene, params, res.snapshots[-1])
-        print(f"run {k}: {wall:.2f} s ({res.info['n_steps']} steps), max/load {m['max_over_load']:.4f}, "
+        print(f"run {k}: {walls[-1]:.2f} s ({res.info['n_steps']} steps), max/load {m['max_over_load']:.4f}, "
               f"err > 1 m {m['err_below_1m']:.3f} Pa", flush=True)
-        (walls if k else loop_walls).append(wall)
-        if k:
-            loop_walls.append(res.info["wall_time_s"])
-    return {"n_steps": res.info["n_steps"], "first_run_s": loop_walls[0], "wall_s": walls,
-            "median_wall_s": float(np.median(walls)), "us_per_step": 1e6 * float(np.median(walls)) / res.info["n_steps"],
+    first, warm = walls[0], walls[1:]  # the first run compiles
+    return {"n_steps": res.info["n_steps"], "first_run_s": first, "wall_s": warm,
+            "median_wall_s": float(np.median(warm)), "us_per_step": 1e6 * float(np.median(warm)) / res.info["n_steps"],
             "metrics_7_5s": m, "remap_every": scene.remap_every, "neighbor_every": scene.neighbor_every,
             "stabilization": res.info["stabilization"], "integrator": res.info["integrator"]}
 

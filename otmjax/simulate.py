@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import analytic
 from . import integrators as _integrators
 from . import neighbors as _neighbors
 from . import stabilization as _stabilization
@@ -451,8 +452,8 @@ def _stale_dt_hint(model, params, s, dt) -> str:
     J, n = np.asarray(s.J), np.asarray(s.n)
     if not (np.all(np.isfinite(J)) and np.all(J > 0) and np.all(n > 0)):
         return ""
-    rho = n * float(params.rho_w) + (1 - n) * float(params.rho_s)
-    vc = np.sqrt((float(params.constrained_modulus) + float(params.Kw) / n) / rho)
+    vc = analytic.p_wave_speed(float(params.E), float(params.nu), n, float(params.rho_s), float(params.rho_w),
+                               float(params.Kw))
     h = np.asarray(model.scene.point_spacing) * J ** (1.0 / model.scene.dim)
     bound = float(np.min(h / vc))
     if dt <= bound:

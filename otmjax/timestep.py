@@ -9,17 +9,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import upw
+from . import analytic, upw
 from .params import Params
 from .scene import Scene
 
 
 def critical_time_step(scene: Scene, params: Params) -> float:
     """CFL bound h_min/Vc (Eq. 14) at the initial porosity."""
-    n = float(params.n0)
-    rho = n * float(params.rho_w) + (1 - n) * float(params.rho_s)
-    vc = math.sqrt((float(params.constrained_modulus) + float(params.Kw) / n) / rho)
-    return scene.h_min / vc
+    vc = analytic.p_wave_speed(float(params.E), float(params.nu), float(params.n0), float(params.rho_s),
+                               float(params.rho_w), float(params.Kw))
+    return scene.h_min / float(vc)
 
 
 def diffusion_time_step(model, params: Params, state, iterations: int = 40) -> float:
