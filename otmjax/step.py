@@ -59,13 +59,17 @@ def build_model(scene: Scene, params: Params, stabilization: Stabilization) -> M
 
     The capacity K (unless the scene fixes it) is ``scene.capacity_slack`` (default 1.5) × the largest
     neighbour count of the initial layout, room for the layout to deform; overflow is detected and
-    reported, never silent. Padded slots carry N = ∇N = 0, so K changes cost, not results.
+    reported, never silent. A scene that never searches again (``remap_every`` or ``neighbor_every`` 0)
+    keeps the initial table, so gets exactly its largest count. Padded slots carry N = ∇N = 0, so K
+    changes cost, not results.
     """
     radius = np.asarray(cutoff_radius(scene.point_spacing, float(params.gamma_lme), scene.lme_tol0))
     capacity = scene.capacity
     if capacity is None:
         need = int(neighbor_table(scene.points, scene.nodes, radius, capacity=None).count.max())
-        capacity = math.ceil(scene.capacity_slack * need)
+        # the search at t = 0 is the only one when the scene never re-maps or never re-searches: no slack
+        searches = scene.remap_every > 0 and scene.neighbor_every > 0
+        capacity = math.ceil(scene.capacity_slack * need) if searches else need
     grid = CellGrid.build(scene.nodes, float(radius.max()), capacity=capacity)
     if scene.probes:
         pos = jnp.asarray(np.array([p for _, p in scene.probes], dtype=float))
@@ -153,32 +157,41 @@ def initial_state(model: Model, params: Params, dtype=None) -> State:
 
 
 def _remap(model: Model, params: Params, s: State, xp, x, volume):
-    """Step 5 at the scene's cadence: (nbr, mask, N, ∇N, ξ, λ, converged, overflow) at the new positions."""
+    """Step 5 at the scene's cadence: (nbr, mask, N, ∇N, ξ, λ, converged, overflow) at the new positions.
+
+    Only the neighbour search sits in a ``cond`` on the search cadence; the LME and the consistency
+    correction follow it, traced once instead of once per branch (half the compiled code, same speed).
+    """
     sc = model.scene
 
-    def remap(search):
+    def table(search):
         def run(_):
-            nb, mk, shape, ov = shape_functions(model, params, xp, x, s.lam, s.nbr, s.mask, search)
-            dn, xi = consistent(model, shape.N, shape.dN, nb, volume, s.xi)
-            return nb, mk, shape.N, dn, xi, shape.lam, shape.converged, s.overflow | ov
+            if not search:
+                return s.nbr, s.mask, s.overflow
+            t = model.grid(xp, x, model.radius)
+            return t.neighbors, t.mask, s.overflow | t.overflow
         return run
+
+    def remap(_):
+        every_search = sc.remap_every * sc.neighbor_every
+        if sc.neighbor_every == 0:
+            nb, mk, ov = table(False)(None)
+        elif every_search == 1:
+            nb, mk, ov = table(True)(None)
+        else:
+            nb, mk, ov = jax.lax.cond((s.step + 1) % every_search == 0, table(True), table(False), None)
+        shape = lme_shape_functions(xp, x, nb, mk, beta_of(sc, params), s.lam)
+        dn, xi = consistent(model, shape.N, shape.dN, nb, volume, s.xi)
+        return nb, mk, shape.N, dn, xi, shape.lam, shape.converged, ov
 
     def keep(_):
         return s.nbr, s.mask, s.N, s.dN, s.xi, s.lam, s.lme_ok, s.overflow
 
     if not sc.remap_every:
         return keep(None)
-    every_search = sc.remap_every * sc.neighbor_every
-    if sc.neighbor_every == 0:
-        do = remap(False)
-    elif every_search == 1:
-        do = remap(True)
-    else:
-        def do(_):
-            return jax.lax.cond((s.step + 1) % every_search == 0, remap(True), remap(False), None)
     if sc.remap_every == 1:
-        return do(None)
-    return jax.lax.cond((s.step + 1) % sc.remap_every == 0, do, keep, None)
+        return remap(None)
+    return jax.lax.cond((s.step + 1) % sc.remap_every == 0, remap, keep, None)
 
 
 def move(model: Model, params: Params, s: State, du) -> State:
@@ -186,8 +199,9 @@ def move(model: Model, params: Params, s: State, du) -> State:
     sc = model.scene
     d = sc.dim
     x = s.x + du
-    xp = s.xp + upw.interpolate(s.N, s.nbr, du)  # x_p += Σ Δu_a N_a(x_p,k)
-    dH = upw.velocity_gradient(s.dN, s.nbr, du)  # ΔF - I = Σ Δu ⊗ ∇N_a(x_p,k)
+    # x_p += Σ Δu_a N_a(x_p,k) and ΔF - I = Σ Δu ⊗ ∇N_a(x_p,k)
+    dxp, dH = upw.value_and_gradient(s.N, s.dN, s.nbr, du)
+    xp = s.xp + dxp
     H = s.H + dH + dH @ s.H  # F_{k+1} = ΔF F_k, written for F - I so that float32 keeps small increments
     eye = jnp.eye(d, dtype=du.dtype)
     F, dF = eye + H, eye + dH

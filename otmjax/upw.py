@@ -10,6 +10,18 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 
+def _contract_last(a, b):
+    """Σ_j a[..., j] b[..., j] (broadcasting), written as d products.
+
+    XLA on CPU runs a tiny batched einsum ("pij,pkj->pki", "pkd,pd->pk") as a batched dot, ~3x slower
+    than these products, which fuse into the scatter that consumes them (benchmarks/scaling.py).
+    """
+    out = a[..., 0] * b[..., 0]
+    for j in range(1, a.shape[-1]):
+        out = out + a[..., j] * b[..., j]
+    return out
+
+
 def gather(nodal, nbr):
     """Nodal field (Nn, ...) -> its values at each point's neighbours (P, K, ...)."""
     return nodal[nbr]
@@ -36,6 +48,12 @@ def velocity_gradient(dN, nbr, nodal_vector):
     return jnp.einsum("pki,pkj->pij", gather(nodal_vector, nbr), dN)
 
 
+def value_and_gradient(N, dN, nbr, nodal_vector):
+    """(Σ_a N_a v_a (P, d), Σ_a v_a ⊗ ∇N_a (P, d, d)) from one gather and one contraction with [N, ∇N]."""
+    both = jnp.einsum("pki,pkj->pij", gather(nodal_vector, nbr), jnp.concatenate([N[..., None], dN], axis=-1))
+    return both[..., 0], both[..., 1:]
+
+
 def divergence(dN, nbr, nodal_vector):
     """div v = Σ_a ∇N_a · v_a at each point (P,)."""
     return jnp.einsum("pkd,pkd->p", dN, gather(nodal_vector, nbr))
@@ -48,12 +66,12 @@ def lumped(N, nbr, point_weight, n_nodes):
 
 def nodal_force(dN, nbr, volume, stress, n_nodes):
     """Σ_P V_P σ_P ∇N_a for point tensors σ (P, m, d), m ≥ d rows stacked (Rs, Rpw of Eq. 9), (Nn, m)."""
-    return scatter(volume[:, None, None] * jnp.einsum("pij,pkj->pki", stress, dN), nbr, n_nodes)
+    return scatter(volume[:, None, None] * _contract_last(stress[:, None], dN[:, :, None, :]), nbr, n_nodes)
 
 
 def weak_source_and_flux(N, dN, nbr, volume, density, flux, n_nodes):
     """Σ_P V_P (N_a s_P + ∇N_a · q_P): a source density s and a flux q tested together, one scatter, (Nn,)."""
-    per = N * density[:, None] + jnp.einsum("pkd,pd->pk", dN, flux)
+    per = N * density[:, None] + _contract_last(dN, flux[:, None, :])
     return scatter(volume[:, None] * per, nbr, n_nodes)
 
 

@@ -88,3 +88,51 @@ def test_one_compilation_chunk_runner_matches_the_scan():
     assert scale > 0
     assert float(np.max(np.abs(np.asarray(state.pw) - np.asarray(res.final.pw)))) <= 1e-8 * scale
     assert np.allclose(np.asarray(rec[0]), np.asarray(res.times), rtol=1e-13, atol=0)
+
+
+def test_written_out_contractions_match_the_einsums():
+    # upw writes the small per-point contractions as d products (XLA on CPU runs the einsums as batched dots,
+    # ~3x slower) and takes value and gradient of a nodal vector from one gather against [N, ∇N]. Reference:
+    # the plain einsum formulas. Same sums in another order: agreement to a few ulps of the O(10) values.
+    rng = np.random.default_rng(1)
+    P, K, n, d = 40, 9, 30, 2
+    nbr = jnp.asarray(rng.integers(0, n, (P, K)))
+    N, dN = jnp.asarray(rng.random((P, K))), jnp.asarray(rng.standard_normal((P, K, d)))
+    volume, density = jnp.asarray(rng.random(P)), jnp.asarray(rng.standard_normal(P))
+    stress, flux = jnp.asarray(rng.standard_normal((P, 2 * d, d))), jnp.asarray(rng.standard_normal((P, d)))
+    u = jnp.asarray(rng.standard_normal((n, d)))
+
+    def scatter_ref(vals):
+        out = np.zeros((n,) + vals.shape[2:])
+        np.add.at(out, np.asarray(nbr), np.asarray(vals))
+        return out
+
+    force_ref = scatter_ref(volume[:, None, None] * jnp.einsum("pij,pkj->pki", stress, dN))
+    assert np.abs(np.asarray(upw.nodal_force(dN, nbr, volume, stress, n)) - force_ref).max() < 1e-12
+    source_ref = scatter_ref(volume[:, None] * (N * density[:, None] + jnp.einsum("pkd,pd->pk", dN, flux)))
+    source = upw.weak_source_and_flux(N, dN, nbr, volume, density, flux, n)
+    assert np.abs(np.asarray(source) - source_ref).max() < 1e-12
+    value, grad = upw.value_and_gradient(N, dN, nbr, u)
+    assert np.abs(np.asarray(value) - np.asarray(upw.interpolate(N, nbr, u))).max() < 1e-13
+    assert np.abs(np.asarray(grad) - np.asarray(upw.velocity_gradient(dN, nbr, u))).max() < 1e-13
+
+
+def test_a_scene_that_never_searches_again_gets_no_spare_slots_and_the_same_result():
+    # Without re-search the initial table is the only one, so K is exactly its largest count (no slack).
+    # Reference: the same run with 50 % spare (padded) slots, which carry N = ∇N = 0: same sums plus zeros,
+    # so agreement to round-off (1e-12 of max|pw| after 40 steps).
+    def run(**opts):
+        scene, params = scenes.get("consolidation", height=2.0, spacing=0.25, width=1.0, remap_every=0, **opts)
+        model = build_model(scene, params, get_stabilization("adaptive"))
+        state, _ = jax.jit(lambda s: _run_chunk(get_integrator("leapfrog"), model, params, s, 1e-5, 40))(
+            initial_state(model, params))
+        return state
+
+    exact = run()
+    need = int(np.asarray(exact.mask).sum(axis=1).max())
+    assert exact.nbr.shape[1] == need
+    padded = run(capacity=int(1.5 * need))
+    assert padded.nbr.shape[1] == int(1.5 * need) > need
+    scale = float(np.abs(np.asarray(padded.pw)).max())
+    assert scale > 0
+    assert float(np.abs(np.asarray(exact.pw) - np.asarray(padded.pw)).max()) <= 1e-12 * scale
