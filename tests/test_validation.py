@@ -54,6 +54,14 @@ def test_out_of_range_parameter_is_refused(name, value, valid):
     assert f"parameter {name} = {value!r}" in str(err.value) and valid in str(err.value)
 
 
+@pytest.mark.parametrize("rho_s", [1000.0, 900.0])
+def test_grains_no_denser_than_water_are_refused(rho_s):
+    # ρs ≤ ρw makes the pressure equation anti-diffusive (params.validate); the message names both densities
+    with pytest.raises(ValueError, match=f"parameter rho_s = {rho_s!r} must exceed rho_w = 1000.0"):
+        otmjax.Params(rho_s=rho_s)
+    otmjax.Params(rho_s=1000.5)  # just above: accepted
+
+
 @pytest.mark.parametrize("name, value", [("k", 0.0), ("nu", 0.5), ("Kw", -1.0), ("n0", 1.2)])
 def test_simulate_checks_parameters_that_skipped_the_constructor(name, value, no_steps):
     # eqx.tree_at builds a Params without running __check_init__: simulate checks again itself
