@@ -121,7 +121,12 @@ def terzaghi_params() -> Params:
 
 
 def terzaghi(**overrides):
-    """The D.1 Terzaghi set on a uniform 0.25 m column, load ramped over t0 = 2 s; t_end at T_v ≈ 0.3."""
+    """The D.1 Terzaghi set on a uniform 0.25 m column, load ramped over t0 = 2 s; t_end at T_v ≈ 0.3.
+
+    t_end scales with ``height``² but the ramp stays D.1's 2 s, so below H ≈ 4.5 m (t_end < 2 s) the load
+    is still rising at t_end; the reference (``terzaghi_reference``) follows the ramp either way. Pass
+    ``load_history=Ramp(t0)`` (``otmjax.loads``) for another ramp.
+    """
     params, opts = _split(terzaghi_params(), overrides)
     c_v = analytic.consolidation_coefficient(float(params.E), float(params.nu), float(params.n0),
                                              float(params.Kw), float(params.k), float(params.rho_w))
