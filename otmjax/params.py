@@ -10,6 +10,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from .analytic import lame
+
 Scalar = Float[Array, ""]
 
 # (name, lower, upper, lower inclusive, upper inclusive, unit / meaning): the valid range of each field.
@@ -59,11 +61,11 @@ class Params(eqx.Module):
 
     @property
     def shear_modulus(self):
-        return self.E / (2.0 * (1.0 + self.nu))
+        return lame(self.E, self.nu)[0]
 
     @property
     def lame_lambda(self):
-        return self.E * self.nu / ((1.0 + self.nu) * (1.0 - 2.0 * self.nu))
+        return lame(self.E, self.nu)[1]
 
     @property
     def constrained_modulus(self):

@@ -17,6 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from ..analytic import lame
+
 Tensors = Float[Array, "*batch 3 3"]
 Scalars = Float[Array, "*batch"]
 
@@ -43,8 +45,7 @@ class Material(eqx.Module):
 
 def lame_constants(E, nu):
     """Shear modulus G, Lamé λ and bulk modulus K [Pa] from Young's modulus E [Pa] and Poisson's ratio ν."""
-    G = E / (2.0 * (1.0 + nu))
-    lam = E * nu / ((1.0 + nu) * (1.0 - 2.0 * nu))
+    G, lam = lame(E, nu)
     return G, lam, lam + 2.0 * G / 3.0
 
 
