@@ -30,8 +30,10 @@ def mixture_density(n, rho_s, rho_w):
 
 
 def p_wave_speed(E, nu, n, rho_s, rho_w, Kw):
-    """Undrained u-pw compression-wave speed Vc = sqrt((D + Kw/n)/ρ) (Eq. 14), rigid grains."""
-    return np.sqrt((constrained_modulus(E, nu) + Kw / n) / mixture_density(n, rho_s, rho_w))
+    """Undrained u-pw compression-wave speed Vc = sqrt((D + Kw/n)/ρ) (Eq. 14), rigid grains.
+
+    Plain arithmetic (a power, not np.sqrt), so it also takes traced jax arrays: the step's per-point α."""
+    return ((constrained_modulus(E, nu) + Kw / n) / mixture_density(n, rho_s, rho_w)) ** 0.5
 
 
 def consolidation_coefficient(E, nu, n, Kw, k, rho_w=1000.0, g=G_ACC):

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import upw
+from .analytic import p_wave_speed
 from .lme import cutoff_radius, lme_shape_functions
 from .neighbors import CellGrid, neighbor_table
 from .params import Params
@@ -269,7 +270,7 @@ def reaction_force(model: Model, params: Params, s: State):
 
 def dme_alpha(params: Params, s: State, h):
     """α = τ0 h / (ρ Vc) per point (Eq. 29), Vc = sqrt((D + Kw/n)/ρ) (Eq. 14)."""
-    vc = jnp.sqrt((params.constrained_modulus + params.Kw / s.n) / s.rho)
+    vc = p_wave_speed(params.E, params.nu, s.n, params.rho_s, params.rho_w, params.Kw)
     return params.tau0 * h / (s.rho * vc)
 
 
