@@ -62,7 +62,9 @@ def measure(n_side, steps):
         wall = _median_time(lambda s, i=integ, m=model, p=params, h=dt: _jit_chunk(i, m, p, s, h, steps), state)
         row[label] = wall / (steps * scene.n_points) * 1e6
         row[f"{label}_compile_s"] = compile_s - wall
-    row["points"], row["K"] = scene.n_points, int(state.nbr.shape[1])
+        # neighbour slots: re-searching scenes keep the column's 10 % spare, the others exactly the need
+        row[f"{label}_K"] = int(state.nbr.shape[1])
+    row["points"], row["K"] = scene.n_points, row["remap_K"]
 
     # the parts, each in a loop whose carry feeds the input so XLA cannot hoist it
     beta = beta_of(scene, params)
@@ -88,18 +90,19 @@ def main(argv=None):
     ap.add_argument("--dtype", default="float64")
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", args.dtype == "float64")
-    rows = []
+    rows, load_before = [], os.getloadavg()[0]
     for p in (int(s) for s in args.sizes.split(",")):
         n_side = round(np.sqrt(p))
         steps = max(20, min(2000, 2_000_000 // p))
         rows.append(measure(n_side, steps))
         r = rows[-1]
-        print(f"P={r['points']:6d} K={r['K']} us/pt-step: remap {r['remap']:.3f}  search-every-step "
+        print(f"P={r['points']:6d} K={r['remap_K']}/{r['no_remap_K']} us/pt-step: remap {r['remap']:.3f}  search-every-step "
               f"{r['remap_search_every_step']:.3f}  no-remap {r['no_remap']:.3f} | parts: lme {r['part_lme']:.3f} "
               f"search {r['part_search']:.3f} stress {r['part_stress']:.3f} assembly {r['part_assembly']:.3f} "
               f"| compile {r['remap_compile_s']:.1f} s", flush=True)
     OUT.mkdir(exist_ok=True)
-    meta = {"machine": f"{os.cpu_count()} cores, CPU", "dtype": args.dtype, "load_average": os.getloadavg()[0]}
+    meta = {"machine": f"{os.cpu_count()} cores, CPU", "dtype": args.dtype, "load_average_before": load_before,
+            "load_average_after": os.getloadavg()[0]}  # "after" includes this benchmark's own ~1.2 cores
     (OUT / f"scaling_{args.dtype}.json").write_text(json.dumps({**meta, "rows": rows}, indent=1))
     import matplotlib
 
