@@ -46,7 +46,7 @@ class Scene(eqx.Module):
     remap_every: int = eqx.field(static=True, default=1)  # LME re-map cadence in steps; 0 = never
     neighbor_every: int = eqx.field(static=True, default=1)  # neighbour search cadence in re-maps; 0 = never
     capacity: int | None = eqx.field(static=True, default=None)  # neighbour capacity K (None = from layout)
-    capacity_slack: float = eqx.field(static=True, default=1.5)  # K = slack × the initial layout's largest count
+    capacity_slack: float = eqx.field(static=True, default=1.5)  # K = slack × the initial largest count (1 if never re-searched)
     lme_tol0: float = eqx.field(static=True, default=1e-6)  # LME cut-off: exp(-β r²) > tol0
     profile_x: float | None = eqx.field(static=True, default=None)  # vertical line for pw-vs-depth plots
 
