@@ -96,11 +96,16 @@ def _nearest_spacing(scene, pos):
     return jnp.asarray(scene.point_spacing[np.argmin(d2, axis=1)])
 
 
+def search_neighbors(model: Model, xp, x):
+    """(nbr, mask, overflow): the neighbour table of the points ``xp`` among the nodes ``x``."""
+    table = model.grid(xp, x, model.radius)
+    return table.neighbors, table.mask, table.overflow
+
+
 def shape_functions(model: Model, params: Params, xp, x, lam, nbr, mask, search: bool):
     """Neighbour table (re-searched when ``search``) and LME functions at ``xp`` (step 5)."""
     if search:
-        table = model.grid(xp, x, model.radius)
-        nbr, mask, overflow = table.neighbors, table.mask, table.overflow
+        nbr, mask, overflow = search_neighbors(model, xp, x)
     else:
         overflow = jnp.array(False)
     shape = lme_shape_functions(xp, x, nbr, mask, beta_of(model.scene, params), lam)
@@ -165,23 +170,22 @@ def _remap(model: Model, params: Params, s: State, xp, x, volume):
     """
     sc = model.scene
 
-    def table(search):
-        def run(_):
-            if not search:
-                return s.nbr, s.mask, s.overflow
-            t = model.grid(xp, x, model.radius)
-            return t.neighbors, t.mask, s.overflow | t.overflow
-        return run
+    def searched(_):
+        nb, mk, ov = search_neighbors(model, xp, x)
+        return nb, mk, s.overflow | ov
+
+    def kept(_):
+        return s.nbr, s.mask, s.overflow
 
     def remap(_):
         every_search = sc.remap_every * sc.neighbor_every
         if sc.neighbor_every == 0:
-            nb, mk, ov = table(False)(None)
+            nb, mk, ov = kept(None)
         elif every_search == 1:
-            nb, mk, ov = table(True)(None)
+            nb, mk, ov = searched(None)
         else:
-            nb, mk, ov = jax.lax.cond((s.step + 1) % every_search == 0, table(True), table(False), None)
-        shape = lme_shape_functions(xp, x, nb, mk, beta_of(sc, params), s.lam)
+            nb, mk, ov = jax.lax.cond((s.step + 1) % every_search == 0, searched, kept, None)
+        _, _, shape, _ = shape_functions(model, params, xp, x, s.lam, nb, mk, search=False)
         dn, xi = consistent(model, shape.N, shape.dN, nb, volume, s.xi)
         return nb, mk, shape.N, dn, xi, shape.lam, shape.converged, ov
 

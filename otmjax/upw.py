@@ -43,13 +43,10 @@ def gradient(dN, nbr, nodal_scalar):
     return jnp.einsum("pkd,pk->pd", dN, gather(nodal_scalar, nbr))
 
 
-def velocity_gradient(dN, nbr, nodal_vector):
-    """Σ_a v_a ⊗ ∇N_a at each point (P, d, d); its trace is the divergence (B m in Eq. 10)."""
-    return jnp.einsum("pki,pkj->pij", gather(nodal_vector, nbr), dN)
-
-
 def value_and_gradient(N, dN, nbr, nodal_vector):
-    """(Σ_a N_a v_a (P, d), Σ_a v_a ⊗ ∇N_a (P, d, d)) from one gather and one contraction with [N, ∇N]."""
+    """(Σ_a N_a v_a (P, d), Σ_a v_a ⊗ ∇N_a (P, d, d)) from one gather and one contraction with [N, ∇N].
+
+    The second is the (velocity) gradient, whose trace is the divergence (B m in Eq. 10)."""
     both = jnp.einsum("pki,pkj->pij", gather(nodal_vector, nbr), jnp.concatenate([N[..., None], dN], axis=-1))
     return both[..., 0], both[..., 1:]
 

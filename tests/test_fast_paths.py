@@ -114,7 +114,8 @@ def test_written_out_contractions_match_the_einsums():
     assert np.abs(np.asarray(source) - source_ref).max() < 1e-12
     value, grad = upw.value_and_gradient(N, dN, nbr, u)
     assert np.abs(np.asarray(value) - np.asarray(upw.interpolate(N, nbr, u))).max() < 1e-13
-    assert np.abs(np.asarray(grad) - np.asarray(upw.velocity_gradient(dN, nbr, u))).max() < 1e-13
+    grad_ref = jnp.einsum("pki,pkj->pij", u[nbr], dN)
+    assert np.abs(np.asarray(grad) - np.asarray(grad_ref)).max() < 1e-13
 
 
 def test_a_scene_that_never_searches_again_gets_no_spare_slots_and_the_same_result():
