@@ -32,6 +32,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
+from .upw import row_sums
+
 # Newton iteration cap. Measured cold starts (λ0 = 0) to |r| <= 1e-10 m, float64, h = 1 m, thousands of
 # random points >= 0.02 h inside a regular node grid, most over all points: γ = 0.8 / 1.8 / 4 take
 # 7 / 6 / 5 iterations in 2-D and in 3-D; within 1e-3 h of the hull, up to 9. Warm start from the last
@@ -59,31 +61,36 @@ def cutoff_radius(h: ArrayLike, gamma: ArrayLike, tol0: float = 1e-6) -> Array:
     return h * jnp.sqrt(-jnp.log(tol0) / gamma)
 
 
-@jax.custom_jvp
-def _row_sums(*arrays):
-    """Sums over the last axis of several [P, K] arrays in one variadic reduce, one pass over memory instead
-    of one per array. XLA CPU, K = 24: the 2-D moments alone 0.09 µs/point, not 0.15; a whole call 5-10 %
-    less CPU time at 10⁵ points, within the noise at 10⁴."""
-    zero = jnp.zeros((), arrays[0].dtype)
-    return jax.lax.reduce(arrays, (zero,) * len(arrays), lambda a, b: tuple(x + y for x, y in zip(a, b)), (1,))
-
-
-@_row_sums.defjvp
-def _row_sums_jvp(primals, tangents):
-    return _row_sums(*primals), tuple(jnp.sum(t, axis=1) for t in tangents)  # linear: plain sums transpose
-
-
 def _moments(lam, dx, outer, base):
     """p_a, r and the upper triangle of J at λ (the exponent shifted by its max, log-sum-exp)."""
     d = len(dx)
     e = base + sum(lam[i][:, None] * dx[i] for i in range(d))  # [P, K]; -inf at masked slots
     m = jax.lax.stop_gradient(jnp.max(e, axis=1))  # p does not depend on the shift
-    w = jnp.exp(e - jnp.where(jnp.isfinite(m), m, 0.0)[:, None])
-    z, *sums = _row_sums(w, *(w * dx[i] for i in range(d)), *(w * o for o in outer.values()))
+    return _normalised(jnp.exp(e - jnp.where(jnp.isfinite(m), m, 0.0)[:, None]), dx, outer)
+
+
+def _normalised(w, dx, outer):
+    """(p, r, J) from unnormalised weights w [P, K]: one variadic reduce for Z, Z r and the J sums."""
+    d = len(dx)
+    z, *sums = row_sums(w, *(w * dx[i] for i in range(d)), *(w * o for o in outer.values()))
     inv_z = 1.0 / jnp.where(z > 0, z, 1.0)
     r = [sums[i] * inv_z for i in range(d)]
     jac = {ij: sums[d + n] * inv_z - r[ij[0]] * r[ij[1]] for n, ij in enumerate(outer)}
     return w * inv_z[:, None], r, jac
+
+
+@jax.custom_jvp
+def _moments_from(lam, dx, outer, base, lam_loop, p_loop):
+    """``_moments(lam, dx, outer, base)`` from the loop's p at a nearby ``lam_loop``: p ∝ p_loop ·
+    exp((λ - λ_loop)·(x - x_a)), the same softmax, without the base exponent and the max (|Δλ| is at most
+    the trust region). The tangent is that of ``_moments``."""
+    d = len(dx)
+    return _normalised(p_loop * jnp.exp(sum((lam[i] - lam_loop[i])[:, None] * dx[i] for i in range(d))), dx, outer)
+
+
+@_moments_from.defjvp
+def _moments_from_jvp(primals, tangents):
+    return _moments_from(*primals), jax.jvp(_moments, primals[:4], tangents[:4])[1]
 
 
 def _inverse(jac, d):
@@ -150,26 +157,26 @@ def _offsets(x_p, x_nodes, neighbors, mask, beta):
 def _converge(offsets, lam0, tol, max_iter):
     """Newton on log Z from lam0 until every point has |r| <= tol or max_iter (inputs without gradients).
 
-    Returns λ with the residual r and Hessian J there, and the number of iterations."""
+    Returns λ with p, the residual r and Hessian J there, and the number of iterations."""
     d = lam0.shape[-1]
 
-    def residual_at(lam):
-        _, r, jac = _moments(lam, *offsets)
-        return r, jac, _norm(r) > _tolerance(r, jac, tol)
+    def evaluate(lam):
+        p, r, jac = _moments(lam, *offsets)
+        return p, r, jac, _norm(r) > _tolerance(r, jac, tol)
 
     def cond(carry):
         *_, open_, it = carry
         return (it < max_iter) & jnp.any(open_)
 
     def body(carry):
-        lam, r, jac, open_, it = carry
+        lam, _, r, jac, open_, it = carry
         new = _newton_step(lam, r, jac)
         lam = [jnp.where(open_, new[i], lam[i]) for i in range(d)]  # converged points are frozen
-        return (lam, *residual_at(lam), it + 1)
+        return (lam, *evaluate(lam), it + 1)
 
     lam = [lam0[:, i] for i in range(d)]
-    lam, r, jac, _, iterations = jax.lax.while_loop(cond, body, (lam, *residual_at(lam), jnp.int32(0)))
-    return jax.lax.stop_gradient((lam, r, jac)), iterations
+    lam, p, r, jac, _, iterations = jax.lax.while_loop(cond, body, (lam, *evaluate(lam), jnp.int32(0)))
+    return jax.lax.stop_gradient((lam, p, r, jac)), iterations
 
 
 @jax.custom_jvp
@@ -222,13 +229,13 @@ def lme_shape_functions(
     if lam0 is None:
         lam0 = jnp.zeros_like(x_p)
     sg = jax.lax.stop_gradient
-    (lam, r, jac), iterations = _converge(
+    (lam_loop, p, r, jac), iterations = _converge(
         _offsets(sg(x_p), sg(x_nodes), neighbors, mask, sg(beta)), sg(lam0), tol, max_iter
     )
     # One differentiable Newton step from the converged λ: exact implicit derivatives at the root.
-    lam = _polish(x_p, x_nodes, beta, neighbors, mask, lam, r, jac)
+    lam = _polish(x_p, x_nodes, beta, neighbors, mask, lam_loop, r, jac)
     dx, outer, base = _offsets(x_p, x_nodes, neighbors, mask, beta)
-    p, r, jac = _moments(lam, dx, outer, base)
+    p, r, jac = _moments_from(lam, dx, outer, base, lam_loop, p)
     grad = _apply(_inverse(jac, d), dx)  # J⁻¹ (x - x_a), [P, K] per component
     residual = _norm(r)
     converged = (residual <= _tolerance(r, jac, tol)) & jnp.any(mask, axis=1)

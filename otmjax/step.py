@@ -112,13 +112,14 @@ def shape_functions(model: Model, params: Params, xp, x, lam, nbr, mask, search:
     return nbr, mask, shape, overflow
 
 
-def consistent(model: Model, N, dN, nbr, volume, xi, iterations=1):
-    """(∇N used by the operators, ξ): integration-consistent when the scene gives boundary integrals."""
+def consistent(model: Model, N, dN, nbr, volume, xi, sweeps=1):
+    """(∇N used by the operators, ξ for the next re-map): integration-consistent when the scene gives
+    boundary integrals (``upw.consistent_gradients``)."""
     sc = model.scene
     if sc.boundary is None:
         return dN, xi
     boundary = jnp.asarray(sc.boundary, dN.dtype)
-    return upw.consistent_gradients(N, dN, nbr, volume, boundary, sc.n_nodes, xi, iterations)
+    return upw.consistent_gradients(N, dN, nbr, volume, boundary, sc.n_nodes, xi, sweeps)
 
 
 def lumped_matrices(model: Model, params: Params, N, nbr, rho, n, volume):
@@ -171,7 +172,8 @@ def _remap(model: Model, params: Params, s: State, xp, x, volume):
     sc = model.scene
 
     def searched(_):
-        nb, mk, ov = search_neighbors(model, xp, x)
+        with jax.named_scope("search"):
+            nb, mk, ov = search_neighbors(model, xp, x)
         return nb, mk, s.overflow | ov
 
     def kept(_):
@@ -185,8 +187,10 @@ def _remap(model: Model, params: Params, s: State, xp, x, volume):
             nb, mk, ov = searched(None)
         else:
             nb, mk, ov = jax.lax.cond((s.step + 1) % every_search == 0, searched, kept, None)
-        _, _, shape, _ = shape_functions(model, params, xp, x, s.lam, nb, mk, search=False)
-        dn, xi = consistent(model, shape.N, shape.dN, nb, volume, s.xi)
+        with jax.named_scope("lme"):
+            _, _, shape, _ = shape_functions(model, params, xp, x, s.lam, nb, mk, search=False)
+        with jax.named_scope("consistency"):
+            dn, xi = consistent(model, shape.N, shape.dN, nb, volume, s.xi)
         return nb, mk, shape.N, dn, xi, shape.lam, shape.converged, ov
 
     def keep(_):
@@ -205,7 +209,8 @@ def move(model: Model, params: Params, s: State, du) -> State:
     d = sc.dim
     x = s.x + du
     # x_p += Σ Δu_a N_a(x_p,k) and ΔF - I = Σ Δu ⊗ ∇N_a(x_p,k)
-    dxp, dH = upw.value_and_gradient(s.N, s.dN, s.nbr, du)
+    with jax.named_scope("transport"):
+        dxp, dH = upw.value_and_gradient(s.N, s.dN, s.nbr, du)
     xp = s.xp + dxp
     H = s.H + dH + dH @ s.H  # F_{k+1} = ΔF F_k, written for F - I so that float32 keeps small increments
     eye = jnp.eye(d, dtype=du.dtype)
@@ -214,9 +219,12 @@ def move(model: Model, params: Params, s: State, du) -> State:
     volume = J * jnp.asarray(sc.volumes, du.dtype)
     n = 1.0 - (1.0 - params.n0) / J  # step 3
     rho = n * params.rho_w + (1.0 - n) * params.rho_s  # step 4, Eq. 5
-    nbr, mask, N, dN, xi, lam, ok, overflow = _remap(model, params, s, xp, x, volume)
-    mass, storage = lumped_matrices(model, params, N, nbr, rho, n, volume)
-    tau, history, eps_p = sc.material.stress(params, embed3(F), embed3(dF), s.history)  # step 6
+    with jax.named_scope("remap"):
+        nbr, mask, N, dN, xi, lam, ok, overflow = _remap(model, params, s, xp, x, volume)
+    with jax.named_scope("lumped"):
+        mass, storage = lumped_matrices(model, params, N, nbr, rho, n, volume)
+    with jax.named_scope("stress"):
+        tau, history, eps_p = sc.material.stress(params, embed3(F), embed3(dF), s.history)  # step 6
     sigma = tau[..., :d, :d] / J[:, None, None]
     return eqx.tree_at(
         lambda t: (t.x, t.u, t.xp, t.H, t.J, t.volume, t.n, t.rho, t.nbr, t.mask, t.N, t.dN, t.xi, t.lam,
@@ -231,6 +239,7 @@ def gravity_vector(params: Params, d: int, dtype):
     return jnp.zeros(d, dtype).at[d - 1].set(-params.g)
 
 
+@jax.named_scope("acceleration")
 def acceleration(model: Model, params: Params, s: State, pw, t):
     """Step 7 (Eq. 31): ü = Ms⁻¹ (f_ext - Σ V (σ' - pw I) ∇N), zero on fixed components.
 
@@ -293,6 +302,7 @@ def _wide_gradient(model: Model, s: State, pw, a_pw):
     return jnp.where(jnp.asarray(sc.fixed), 0.0, a_pw - pw[:, None] * boundary / s.mass[:, None])
 
 
+@jax.named_scope("pressure_rate")
 def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw):
     """Step 8 (Eq. 32): dpw/dt at nodes from the weak mass balance, stabilized; zero on drained nodes.
 

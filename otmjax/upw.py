@@ -7,6 +7,7 @@ fields with leading ``P``, nodal fields with leading ``Nn``.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 
@@ -22,6 +23,21 @@ def _contract_last(a, b):
     return out
 
 
+@jax.custom_jvp
+def row_sums(*arrays):
+    """Sums over axis 1 of several (P, K) arrays in one variadic reduce: one pass over memory instead of
+    one per array. XLA CPU, K = 24: the 2-D LME moments 0.09 µs/point, not 0.15; Δu's value and gradient
+    (6 sums) 0.054 µs/point against 0.118 for the einsum on a concatenated [N, ∇N] (benchmarks/scaling.py).
+    """
+    zero = jnp.zeros((), arrays[0].dtype)
+    return jax.lax.reduce(arrays, (zero,) * len(arrays), lambda a, b: tuple(x + y for x, y in zip(a, b)), (1,))
+
+
+@row_sums.defjvp
+def _row_sums_jvp(primals, tangents):
+    return row_sums(*primals), tuple(jnp.sum(t, axis=1) for t in tangents)  # linear: plain sums transpose
+
+
 def gather(nodal, nbr):
     """Nodal field (Nn, ...) -> its values at each point's neighbours (P, K, ...)."""
     return nodal[nbr]
@@ -34,21 +50,26 @@ def scatter(values, nbr, n_nodes):
 
 def interpolate(N, nbr, nodal):
     """Σ_a N_a f_a at each point: (P,) for scalar nodal fields, (P, d) for vector ones."""
-    f = gather(nodal, nbr)
-    return jnp.einsum("pk,pk...->p...", N, f)
+    if nodal.ndim == 1:
+        return row_sums(N * gather(nodal, nbr))[0]
+    return jnp.stack(row_sums(*(N * gather(nodal[:, i], nbr) for i in range(nodal.shape[1]))), axis=-1)
 
 
 def gradient(dN, nbr, nodal_scalar):
     """∇f = Σ_a f_a ∇N_a at each point (P, d)."""
-    return jnp.einsum("pkd,pk->pd", dN, gather(nodal_scalar, nbr))
+    f = gather(nodal_scalar, nbr)
+    return jnp.stack(row_sums(*(dN[..., i] * f for i in range(dN.shape[-1]))), axis=-1)
 
 
 def value_and_gradient(N, dN, nbr, nodal_vector):
-    """(Σ_a N_a v_a (P, d), Σ_a v_a ⊗ ∇N_a (P, d, d)) from one gather and one contraction with [N, ∇N].
+    """(Σ_a N_a v_a (P, d), Σ_a v_a ⊗ ∇N_a (P, d, d)): per-component gathers and one variadic reduce.
 
     The second is the (velocity) gradient, whose trace is the divergence (B m in Eq. 10)."""
-    both = jnp.einsum("pki,pkj->pij", gather(nodal_vector, nbr), jnp.concatenate([N[..., None], dN], axis=-1))
-    return both[..., 0], both[..., 1:]
+    d = dN.shape[-1]
+    v = [gather(nodal_vector[:, i], nbr) for i in range(d)]
+    sums = row_sums(*(N * vi for vi in v), *(vi * dN[..., j] for vi in v for j in range(d)))
+    value = jnp.stack(sums[:d], axis=-1)
+    return value, jnp.stack(sums[d:], axis=-1).reshape(value.shape[:1] + (d, d))
 
 
 def divergence(dN, nbr, nodal_vector):
@@ -72,7 +93,7 @@ def weak_source_and_flux(N, dN, nbr, volume, density, flux, n_nodes):
     return scatter(volume[:, None] * per, nbr, n_nodes)
 
 
-def consistent_gradients(N, dN, nbr, volume, boundary, n_nodes, xi, iterations=1):
+def consistent_gradients(N, dN, nbr, volume, boundary, n_nodes, xi, sweeps=1):
     """Shape-function gradients corrected for integration consistency (after VCI, Chen et al. 2013).
 
     With one quadrature point per cell, Σ_P V_P ∇N_a(x_P) differs from the boundary integral
@@ -84,18 +105,25 @@ def consistent_gradients(N, dN, nbr, volume, boundary, n_nodes, xi, iterations=1
 
     for trial and test functions alike, so the discrete operators keep their symmetric (energy-
     conserving) pairing and Σ_a ∇Ñ_a = 0 (rigid translations stay strain-free). ξ (Nn, d) solves
-    Σ_P V_P ∇Ñ_a = b_a by Jacobi sweeps on the lumped-minus-consistent mass system (its constant null
-    space does not change ∇Ñ), warm-started from the previous ``xi`` like the LME multipliers.
-    Returns (∇Ñ, ξ).
+    Σ_P V_P ∇Ñ_a = b_a by Jacobi sweeps ξ ← ξ - (Σ_P V_P ∇Ñ_a(ξ) - b_a) / Σ_P V_P N_a (on the lumped-minus-
+    consistent mass system, whose constant null space does not change ∇Ñ), warm-started from the
+    previous ``xi`` like the LME multipliers.
+
+    The sweep's residual is the scatter of the corrected gradients themselves, so the gradients are built
+    with ξ before the last sweep: ∇Ñ uses ξ after ``sweeps - 1`` sweeps, and the returned ξ has one sweep
+    more, for the next call. Per re-map (one sweep) that is one gather of ξ and two scatters instead of
+    two gathers and four (0.32 → 0.15 µs per point, benchmarks/scaling.py), the correction lagging the
+    geometry by one re-map. Returns (∇Ñ, ξ).
     """
+    d = dN.shape[-1]
     m = lumped(N, nbr, volume, n_nodes)[:, None]
-    weighted = volume[:, None, None] * N[..., None]
-    base = scatter(volume[:, None, None] * dN, nbr, n_nodes)
 
-    def correction(xi):
-        xi_nb = gather(xi, nbr)
-        return xi_nb - jnp.einsum("pk,pkd->pd", N, xi_nb)[:, None, :]
+    def corrected(xi):
+        xi_nb = [gather(xi[:, i], nbr) for i in range(d)]
+        mean = row_sums(*(N * x for x in xi_nb))  # Σ_c N_c ξ_c at each point
+        return jnp.stack([dN[..., i] + N * (x - c[:, None]) for i, (x, c) in enumerate(zip(xi_nb, mean))], axis=-1)
 
-    for _ in range(iterations):
-        xi = xi + (boundary - base - scatter(weighted * correction(xi), nbr, n_nodes)) / m
-    return dN + N[..., None] * correction(xi), xi
+    for _ in range(sweeps):
+        dn = corrected(xi)
+        xi = xi - (scatter(volume[:, None, None] * dn, nbr, n_nodes) - boundary) / m
+    return dn, xi
