@@ -319,7 +319,9 @@ def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw):
     if sc.gravity:
         flux = flux + params.kappa * params.rho_w * gravity_vector(params, d, pw.dtype)
     c_acc = params.kappa * params.rho_w
-    density = -upw.divergence(s.dN, s.nbr, v)
+    fields = (v, a) + ((_wide_gradient(model, s, pw, a_pw),) if stab.uses_alpha and stab.projection else ())
+    div_v, div_a, *div_wide = upw.divergences(s.dN, s.nbr, *fields)  # one pass over ∇N for all of them
+    density = -div_v
     if stab.uses_alpha:
         alpha = dme_alpha(params, s, jnp.asarray(sc.point_spacing, pw.dtype))
         if stab.sensor_q0:
@@ -329,7 +331,7 @@ def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw):
         if stab.lap_sign:
             flux = flux - stab.lap_sign * alpha[:, None] * grad_pw
         if stab.projection:
-            density = density + alpha * s.rho * upw.divergence(s.dN, s.nbr, _wide_gradient(model, s, pw, a_pw))
-    density = density + c_acc * upw.divergence(s.dN, s.nbr, a)
+            density = density + alpha * s.rho * div_wide[0]
+    density = density + c_acc * div_a
     rhs = upw.weak_source_and_flux(s.N, s.dN, s.nbr, s.volume, density, flux, nn)
     return jnp.where(jnp.asarray(sc.drained), 0.0, rhs / s.storage)

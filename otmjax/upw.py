@@ -74,7 +74,16 @@ def value_and_gradient(N, dN, nbr, nodal_vector):
 
 def divergence(dN, nbr, nodal_vector):
     """div v = Σ_a ∇N_a · v_a at each point (P,)."""
-    return jnp.einsum("pkd,pkd->p", dN, gather(nodal_vector, nbr))
+    return divergences(dN, nbr, nodal_vector)[0]
+
+
+def divergences(dN, nbr, *nodal_vectors):
+    """The divergences of several nodal vector fields on the same ∇N in one variadic reduce: a tuple of (P,).
+
+    The pressure rate's two or three divergences as one reduce, not three einsums: 0.99 → 0.86 µs per
+    point-step with re-mapping, 0.39 → 0.35 without (6,400 points)."""
+    d = dN.shape[-1]
+    return row_sums(*(sum(dN[..., i] * gather(v[:, i], nbr) for i in range(d)) for v in nodal_vectors))
 
 
 def lumped(N, nbr, point_weight, n_nodes):

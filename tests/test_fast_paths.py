@@ -1,7 +1,9 @@
 """The fast paths against straightforward versions written here (float64, round-off agreement).
 
-Issue 7: closed-form 2×2 Newton solves with early exit in the LME, one-scatter assemblies and the
-one-compilation (while-loop) chunk runner must give the results of the plain formulas.
+Issue 7: closed-form 2×2 Newton solves with early exit in the LME, one-scatter assemblies, contractions
+over the neighbour slots as one variadic reduce and the one-compilation (while-loop) chunk runner must give
+the results of the plain formulas; the lagged consistency sweep those of sweep-then-apply, to the sweep's
+own residual.
 """
 
 import jax
@@ -15,7 +17,8 @@ from otmjax.layouts import axis, rectangle
 from otmjax.lme import cutoff_radius, lme_shape_functions
 from otmjax.simulate import _run_chunk
 from otmjax.stabilization import get as get_stabilization
-from otmjax.step import build_model, initial_state
+from otmjax.step import build_model, initial_state, shape_functions
+from otmjax.timestep import critical_time_step
 
 
 def _lme_reference(x, nodes, beta):
@@ -91,8 +94,8 @@ def test_one_compilation_chunk_runner_matches_the_scan():
 
 
 def test_written_out_contractions_match_the_einsums():
-    # upw writes the small per-point contractions as d products (XLA on CPU runs the einsums as batched dots,
-    # ~3x slower) and takes value and gradient of a nodal vector from one gather against [N, ∇N]. Reference:
+    # upw writes the small per-point contractions as d products and the sums over the K slots as one variadic
+    # reduce of per-component gathers (XLA on CPU runs the einsums as batched dots, ~2-3x slower). Reference:
     # the plain einsum formulas. Same sums in another order: agreement to a few ulps of the O(10) values.
     rng = np.random.default_rng(1)
     P, K, n, d = 40, 9, 30, 2
@@ -113,9 +116,16 @@ def test_written_out_contractions_match_the_einsums():
     source = upw.weak_source_and_flux(N, dN, nbr, volume, density, flux, n)
     assert np.abs(np.asarray(source) - source_ref).max() < 1e-12
     value, grad = upw.value_and_gradient(N, dN, nbr, u)
-    assert np.abs(np.asarray(value) - np.asarray(upw.interpolate(N, nbr, u))).max() < 1e-13
+    value_ref = jnp.einsum("pk,pki->pi", N, u[nbr])
+    assert np.abs(np.asarray(value) - np.asarray(value_ref)).max() < 1e-13
+    assert np.abs(np.asarray(upw.interpolate(N, nbr, u)) - np.asarray(value_ref)).max() < 1e-13
+    assert np.abs(np.asarray(upw.interpolate(N, nbr, u[:, 0])) - np.asarray(value_ref[:, 0])).max() < 1e-13
     grad_ref = jnp.einsum("pki,pkj->pij", u[nbr], dN)
     assert np.abs(np.asarray(grad) - np.asarray(grad_ref)).max() < 1e-13
+    assert np.abs(np.asarray(upw.gradient(dN, nbr, u[:, 1])) - np.asarray(grad_ref[:, 1])).max() < 1e-13
+    w = jnp.asarray(rng.standard_normal((n, d)))
+    for got, field in zip(upw.divergences(dN, nbr, u, w), (u, w), strict=True):
+        assert np.abs(np.asarray(got) - np.asarray(jnp.einsum("pkd,pkd->p", dN, field[nbr]))).max() < 1e-13
 
 
 def test_a_scene_that_never_searches_again_gets_no_spare_slots_and_the_same_result():
@@ -137,3 +147,67 @@ def test_a_scene_that_never_searches_again_gets_no_spare_slots_and_the_same_resu
     scale = float(np.abs(np.asarray(padded.pw)).max())
     assert scale > 0
     assert float(np.abs(np.asarray(exact.pw) - np.asarray(padded.pw)).max()) <= 1e-12 * scale
+
+
+def _graded_column():
+    scene, params = scenes.get("consolidation", height=4.0, spacing=((3.0, 0.5), (1.0, 0.25)))
+    model = build_model(scene, params, get_stabilization("adaptive"))
+    return scene, params, model, initial_state(model, params)
+
+
+def test_consistency_sweeps_reach_the_boundary_integrals():
+    # Reference: the scene's boundary integrals b_a = ∮ N_a n dΓ (from the layout) and the partition of
+    # unity. Raw LME gradients on the graded column miss Σ_P V ∇N_a = b_a by 1.3 % of max|b|; the Jacobi
+    # sweeps contract that (measured 2e-4 after 16, 6e-7 after 200, 9e-15 after 800) to a fixed point where
+    # it holds to round-off, while Σ_a ∇Ñ_a = 0 at every point holds after any number of sweeps.
+    scene, params, model, s0 = _graded_column()
+    _, _, raw, _ = shape_functions(model, params, s0.xp, s0.x, s0.lam, s0.nbr, s0.mask, search=False)
+    b = jnp.asarray(scene.boundary)
+
+    def miss(dN):
+        total = upw.scatter(s0.volume[:, None, None] * dN, s0.nbr, scene.n_nodes)
+        return float(jnp.abs(total - b).max() / jnp.abs(b).max())
+
+    assert miss(raw.dN) > 1e-2
+    dN, _ = upw.consistent_gradients(raw.N, raw.dN, s0.nbr, s0.volume, b, scene.n_nodes, jnp.zeros_like(s0.xi), 800)
+    assert miss(dN) < 1e-12
+    assert float(jnp.abs(dN.sum(axis=1)).max()) < 1e-12 * float(jnp.abs(dN).max())
+
+
+def _sweep_then_apply(N, dN, nbr, volume, boundary, n_nodes, xi, sweeps=1):
+    """The straightforward correction: Jacobi sweeps on Σ V ∇Ñ(ξ) = b, then ∇Ñ from the updated ξ."""
+    m = upw.lumped(N, nbr, volume, n_nodes)[:, None]
+    base = upw.scatter(volume[:, None, None] * dN, nbr, n_nodes)
+
+    def correction(xi):
+        return xi[nbr] - jnp.einsum("pk,pkd->pd", N, xi[nbr])[:, None, :]
+
+    for _ in range(sweeps):
+        xi = xi + (boundary - base - upw.scatter(volume[:, None, None] * N[..., None] * correction(xi), nbr,
+                                                  n_nodes)) / m
+    return dN + N[..., None] * correction(xi), xi
+
+
+def test_lagged_consistency_sweep_matches_sweep_then_apply(monkeypatch):
+    # The fast path builds ∇Ñ with ξ from before its sweep (the sweep's residual is then the scatter of ∇Ñ
+    # itself), i.e. one re-map behind the straightforward sweep-then-apply. Not round-off: ∇Ñ differs at the
+    # level of the correction's own residual. Measured over 1000 leapfrog steps (50 re-maps) of the graded
+    # column: pw differs by 3.9e-6 of max|pw| (1e-4 leaves room; a wrong correction moves pw by percents),
+    # and Σ V ∇Ñ misses b by 3.32e-5 (lagged) and 3.22e-5 (plain) of max|b|, down from 2e-4 at t = 0.
+    scene, params, model, s0 = _graded_column()
+    dt = 0.8 * float(critical_time_step(scene, params))
+    b = jnp.asarray(scene.boundary)
+
+    def run():
+        state = initial_state(model, params)
+        state, _ = jax.jit(lambda s: _run_chunk(get_integrator("leapfrog"), model, params, s, dt, 1000))(state)
+        total = upw.scatter(state.volume[:, None, None] * state.dN, state.nbr, scene.n_nodes)
+        return state, float(jnp.abs(total - b).max() / jnp.abs(b).max())
+
+    fast, miss_fast = run()
+    monkeypatch.setattr(upw, "consistent_gradients", _sweep_then_apply)
+    plain, miss_plain = run()
+    scale = float(jnp.abs(plain.pw).max())
+    assert scale > 0
+    assert float(jnp.abs(fast.pw - plain.pw).max()) <= 1e-4 * scale
+    assert miss_fast < 1.1 * miss_plain and miss_plain < 5e-5

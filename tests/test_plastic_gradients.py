@@ -27,11 +27,13 @@ def test_reaction_gradient_wrt_cohesion_and_friction_matches_central_differences
     assert res.info["n_steps"] >= 1000
     assert int((np.asarray(res.final.eps_p) > 0).sum()) >= 2  # plastic: the return map is exercised
     grad_c, grad_phi = jax.grad(lambda c, f: reaction(c, f)[0], argnums=(0, 1))(c0, phi0)
-    # central differences with a relative step of 1e-4: truncation ~1e-8 relative for this smooth
-    # (perfectly plastic, linear-cone) response; 1e-4 is the bar and leaves room for the kinks of
-    # points crossing the cone between the two perturbed runs.
+    # Central differences with a relative step of 1e-5. The response is smooth only piecewise: the slope
+    # kinks where a point's path changes (yield onset a step earlier, a Newton iteration more). Measured in
+    # φ: a 0.05 % slope drop at +5e-5 φ0, which a 1e-4 step straddles (FD off by 1.4e-4) and a 1e-5 step
+    # does not (6e-8). Truncation at 1e-5 is ~1e-10 relative, rounding ~1e-16·|R|/h ~ 3e-6; the issue's
+    # 1e-4 bar leaves room for both.
     for x0, g, which in ((c0, grad_c, 0), (phi0, grad_phi, 1)):
-        h = 1e-4 * x0
+        h = 1e-5 * x0
         args_p, args_m = [c0, phi0], [c0, phi0]
         args_p[which] += h
         args_m[which] -= h
