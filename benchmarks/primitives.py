@@ -5,7 +5,7 @@
 On the no-remap scaling block at 6,400 points (its own table, N and ∇N), each operator of ``otmjax.upw``
 that the leapfrog step calls is timed alone, in a loop whose carry feeds the input (so XLA cannot hoist
 it), median of 5 runs after a warm-up. A no-remap step needs at least these: gathers for ∇pw, div v,
-div ü, div ü_p, Δu (value and gradient) and pw at the points; scatters for the pressure rate (1
+div ü, div ü_p (one reduce), Δu (value and gradient) and pw at the points; scatters for the pressure rate (1
 component), the lumped mass and storage (2) and the forces (4). Their sum is what any formulation built
 from XLA's gather and scatter pays before the pointwise work (stress, porosity, the integrator).
 JSON in benchmarks/results/primitives.json.
@@ -42,8 +42,8 @@ def main():
     # (name, count in one no-remap leapfrog step, operator of a nodal array c and the point data)
     ops = {
         "gather: gradient of a nodal scalar (∇pw)": (1, lambda c, N, dN, nbr, V, S: upw.gradient(dN, nbr, c[:, 0])),
-        "gather: divergence of a nodal vector (div v, div ü, div ü_p)": (
-            3, lambda c, N, dN, nbr, V, S: upw.divergence(dN, nbr, c)),
+        "gather: divergences of three nodal vectors in one reduce (div v, div ü, div ü_p)": (
+            1, lambda c, N, dN, nbr, V, S: sum(upw.divergences(dN, nbr, c, 2.0 * c, c + 1.0))),
         "gather: value and gradient of a nodal vector (Δu)": (
             1, lambda c, N, dN, nbr, V, S: upw.value_and_gradient(N, dN, nbr, c)[1]),
         "gather: interpolation of a nodal scalar (pw at points)": (

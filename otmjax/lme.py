@@ -9,8 +9,11 @@ For a point x with nodal neighbours x_a (REFERENCE E.1):
 Newton step from `stop_gradient(λ)` is taken with the differentiable inputs and N, ∇N are evaluated at
 its result. At a converged root that step has exactly the implicit derivative dλ*/dθ = -J⁻¹ ∂r/∂θ, so
 `jax.grad` / `jax.jvp` of N and ∇N with respect to point positions, node positions and β are exact and
-need no unrolled Newton history. The step's value reuses the loop's last r, J (a `custom_jvp`), so a call
-costs 2 + iterations evaluations of the moments (each: K exponentials and one pass over [P, K]).
+need no unrolled Newton history. The step's value reuses the loop's last r, J (a `custom_jvp`), and the
+moments at its result come from the loop's last p as p·exp(Δλ·(x - x_a)), renormalised (`_moments_from`,
+exact, without the base exponent and the max), so a call costs 1 + iterations evaluations of the moments
+(each: K exponentials and one pass over [P, K]) plus that one pass. Measured alone on the re-mapped
+6,400-point block, 0 iterations: 0.295 → 0.232 µs per point with N and ∇N.
 Convergence means |r| <= max(tol, 64·eps·s) with s² = Σ p_a |x - x_a|²: the floor matters in float32 only.
 
 Robustness (points on or outside the node hull, where J becomes singular): J is regularised by
@@ -183,7 +186,7 @@ def _converge(offsets, lam0, tol, max_iter):
 def _polish(x_p, x_nodes, beta, neighbors, mask, lam, r, jac):
     """One Newton step from the converged λ (its r, J given). The value reuses the loop's r, J; the tangent
     is that of the step recomputed from the differentiable inputs: dλ = -J⁻¹ ∂r/∂θ, exact at the root.
-    (Saves one of the 1 + iterations + 2 moment evaluations when no derivative is taken.)"""
+    (Saves a moment evaluation when no derivative is taken.)"""
     return _newton_step(lam, r, jac)
 
 

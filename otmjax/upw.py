@@ -121,8 +121,11 @@ def consistent_gradients(N, dN, nbr, volume, boundary, n_nodes, xi, sweeps=1):
     The sweep's residual is the scatter of the corrected gradients themselves, so the gradients are built
     with ξ before the last sweep: ∇Ñ uses ξ after ``sweeps - 1`` sweeps, and the returned ξ has one sweep
     more, for the next call. Per re-map (one sweep) that is one gather of ξ and two scatters instead of
-    two gathers and four (0.32 → 0.15 µs per point, benchmarks/scaling.py), the correction lagging the
-    geometry by one re-map. Returns (∇Ñ, ξ).
+    two gathers and four (0.32 → 0.18 µs of CPU time per point in the profile of the re-mapped block),
+    the correction lagging the geometry by one re-map. (The divisor Σ_P V_P N_a costs a scatter; the last
+    lumped mass over ρ(n0) saves it, 3.6 % of a re-mapped step, but under strong compaction, V ∝ J, it
+    overestimates by 1/J and slows the sweep: a column compacted to J = 0.65 then failed an LME check
+    before its pores closed. Kept exact.) Returns (∇Ñ, ξ).
     """
     d = dN.shape[-1]
     m = lumped(N, nbr, volume, n_nodes)[:, None]
