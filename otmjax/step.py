@@ -314,13 +314,12 @@ def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw):
     sc = model.scene
     stab = model.stabilization
     nn, d = s.x.shape
-    grad_pw = upw.gradient(s.dN, s.nbr, pw)
+    fields = (v, a) + ((_wide_gradient(model, s, pw, a_pw),) if stab.uses_alpha and stab.projection else ())
+    grad_pw, div_v, div_a, *div_wide = upw.divergences(s.dN, s.nbr, *fields, gradient_of=pw)  # one pass over ∇N
     flux = -params.kappa * grad_pw
     if sc.gravity:
         flux = flux + params.kappa * params.rho_w * gravity_vector(params, d, pw.dtype)
     c_acc = params.kappa * params.rho_w
-    fields = (v, a) + ((_wide_gradient(model, s, pw, a_pw),) if stab.uses_alpha and stab.projection else ())
-    div_v, div_a, *div_wide = upw.divergences(s.dN, s.nbr, *fields)  # one pass over ∇N for all of them
     density = -div_v
     if stab.uses_alpha:
         alpha = dme_alpha(params, s, jnp.asarray(sc.point_spacing, pw.dtype))

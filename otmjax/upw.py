@@ -77,13 +77,20 @@ def divergence(dN, nbr, nodal_vector):
     return divergences(dN, nbr, nodal_vector)[0]
 
 
-def divergences(dN, nbr, *nodal_vectors):
-    """The divergences of several nodal vector fields on the same ∇N in one variadic reduce: a tuple of (P,).
+def divergences(dN, nbr, *nodal_vectors, gradient_of=None):
+    """The divergences of several nodal vector fields on the same ∇N in one variadic reduce: a tuple of (P,);
+    with ``gradient_of`` (a nodal scalar) its gradient (P, d) first, from the same reduce.
 
-    The pressure rate's two or three divergences as one reduce, not three einsums: 0.99 → 0.86 µs per
-    point-step with re-mapping, 0.39 → 0.35 without (6,400 points)."""
+    The pressure rate's ∇pw and two or three divergences in one pass over ∇N, not four einsums: 0.99 → 0.86
+    µs per point-step with re-mapping, 0.39 → 0.35 without at 6,400 points (the gradient's share, ~3 %, at
+    10³ and 10⁵ points, where the step is bound by memory traffic over the (P, K) arrays)."""
     d = dN.shape[-1]
-    return row_sums(*(sum(dN[..., i] * gather(v[:, i], nbr) for i in range(d)) for v in nodal_vectors))
+    sums = [sum(dN[..., i] * gather(v[:, i], nbr) for i in range(d)) for v in nodal_vectors]
+    if gradient_of is None:
+        return row_sums(*sums)
+    f = gather(gradient_of, nbr)
+    out = row_sums(*(dN[..., i] * f for i in range(d)), *sums)
+    return (jnp.stack(out[:d], axis=-1),) + out[d:]
 
 
 def lumped(N, nbr, point_weight, n_nodes):

@@ -126,6 +126,9 @@ def test_written_out_contractions_match_the_einsums():
     w = jnp.asarray(rng.standard_normal((n, d)))
     for got, field in zip(upw.divergences(dN, nbr, u, w), (u, w), strict=True):
         assert np.abs(np.asarray(got) - np.asarray(jnp.einsum("pkd,pkd->p", dN, field[nbr]))).max() < 1e-13
+    grad_w0, div_u = upw.divergences(dN, nbr, u, gradient_of=w[:, 0])
+    assert np.abs(np.asarray(grad_w0) - np.asarray(jnp.einsum("pkd,pk->pd", dN, w[nbr, 0]))).max() < 1e-13
+    assert np.abs(np.asarray(div_u) - np.asarray(jnp.einsum("pkd,pkd->p", dN, u[nbr]))).max() < 1e-13
 
 
 def test_a_scene_that_never_searches_again_gets_no_spare_slots_and_the_same_result():
