@@ -197,7 +197,7 @@ def test_lagged_consistency_sweep_matches_sweep_then_apply(monkeypatch):
     # level of the correction's own residual. Measured over 1000 leapfrog steps (50 re-maps) of the graded
     # column: pw differs by 3.9e-6 of max|pw| (1e-4 leaves room; a wrong correction moves pw by percents),
     # and Σ V ∇Ñ misses b by 3.32e-5 (lagged) and 3.22e-5 (plain) of max|b|, down from 2e-4 at t = 0.
-    scene, params, model, s0 = _graded_column()
+    scene, params, model, _ = _graded_column()
     dt = 0.8 * float(critical_time_step(scene, params))
     b = jnp.asarray(scene.boundary)
 
