@@ -30,6 +30,8 @@ a [K, P] array: 0.069 µs/point against 0.009 for [P, K]); even with the K sums 
 the moments cost 0.25 µs/point against 0.15 for [P, K].
 """
 
+import math
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -85,10 +87,13 @@ def _normalised(w, dx, outer):
 @jax.custom_jvp
 def _moments_from(lam, dx, outer, base, lam_loop, p_loop):
     """``_moments(lam, dx, outer, base)`` from the loop's p at a nearby ``lam_loop``: p ∝ p_loop ·
-    exp((λ - λ_loop)·(x - x_a)), the same softmax, without the base exponent and the max (|Δλ| is at most
-    the trust region). The tangent is that of ``_moments``."""
+    exp((λ - λ_loop)·(x - x_a)), the same softmax without the base exponent and the max. At a converged
+    point the exponent is ~|r|/h ≤ 1e-9; it is capped at half the log of the dtype's largest number so
+    that an unconverged point (trust-region step, flagged) stays finite. The tangent is that of ``_moments``."""
     d = len(dx)
-    return _normalised(p_loop * jnp.exp(sum((lam[i] - lam_loop[i])[:, None] * dx[i] for i in range(d))), dx, outer)
+    cap = 0.5 * math.log(float(jnp.finfo(p_loop.dtype).max))
+    shift = jnp.minimum(sum((lam[i] - lam_loop[i])[:, None] * dx[i] for i in range(d)), cap)
+    return _normalised(p_loop * jnp.exp(shift), dx, outer)
 
 
 @_moments_from.defjvp

@@ -27,7 +27,8 @@ def _contract_last(a, b):
 def row_sums(*arrays):
     """Sums over axis 1 of several (P, K) arrays in one variadic reduce: one pass over memory instead of
     one per array. XLA CPU, K = 24: the 2-D LME moments 0.09 µs/point, not 0.15; Δu's value and gradient
-    (6 sums) 0.054 µs/point against 0.118 for the einsum on a concatenated [N, ∇N] (benchmarks/scaling.py).
+    (6 sums) 0.054 µs/point against 0.118 for the einsum on a concatenated [N, ∇N] (measured alone, 6,400
+    points, K = 27). XLA ran those einsums as batched dots.
     """
     zero = jnp.zeros((), arrays[0].dtype)
     return jax.lax.reduce(arrays, (zero,) * len(arrays), lambda a, b: tuple(x + y for x, y in zip(a, b)), (1,))
@@ -142,7 +143,8 @@ def consistent_gradients(N, dN, nbr, volume, boundary, n_nodes, xi, sweeps=1):
         mean = row_sums(*(N * x for x in xi_nb))  # Σ_c N_c ξ_c at each point
         return jnp.stack([dN[..., i] + N * (x - c[:, None]) for i, (x, c) in enumerate(zip(xi_nb, mean))], axis=-1)
 
+    dn = corrected(xi)
     for _ in range(sweeps):
-        dn = corrected(xi)
         xi = xi - (scatter(volume[:, None, None] * dn, nbr, n_nodes) - boundary) / m
+        dn = corrected(xi) if _ < sweeps - 1 else dn
     return dn, xi
