@@ -172,7 +172,15 @@ def test_consistency_sweeps_reach_the_boundary_integrals():
         return float(jnp.abs(total - b).max() / jnp.abs(b).max())
 
     assert miss(raw.dN) > 1e-2
-    dN, _ = upw.consistent_gradients(raw.N, raw.dN, s0.nbr, s0.volume, b, scene.n_nodes, jnp.zeros_like(s0.xi), 800)
+
+    @jax.jit
+    def sweep(xi):  # one compiled sweep, called 800 times (800 sweeps op by op took 36 s)
+        return upw.consistent_gradients(raw.N, raw.dN, s0.nbr, s0.volume, b, scene.n_nodes, xi, 1)
+
+    xi = jnp.zeros_like(s0.xi)
+    for _ in range(800):
+        xi = sweep(xi)[1]
+    dN, _ = upw.consistent_gradients(raw.N, raw.dN, s0.nbr, s0.volume, b, scene.n_nodes, xi, 0)
     assert miss(dN) < 1e-12
     assert float(jnp.abs(dN.sum(axis=1)).max()) < 1e-12 * float(jnp.abs(dN).max())
 

@@ -1,0 +1,113 @@
+"""Where one step's time goes: XLA's CPU profile of a chunk, grouped by the step's named scopes.
+
+    python -m benchmarks.profile_step [--mode remap|no_remap] [--side 80] [--steps 50]
+
+The scaling block (``benchmarks.scaling.block``, side² points) runs ``steps`` leapfrog steps in one
+compiled chunk under ``jax.profiler``; every fused kernel in the trace is mapped to its HLO instruction,
+whose op name carries the ``jax.named_scope`` of the step function that produced it (``transport``,
+``remap/search``, ``remap/lme``, ``remap/consistency``, ``lumped``, ``stress``, ``acceleration``,
+``pressure_rate``; "other" is the integrator's own work). Reported: µs of CPU time per step and per
+point for each scope, and its largest kernels. CPU time exceeds wall time where XLA runs kernels on
+both cores. JSON in benchmarks/results/profile_{mode}.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import glob
+import gzip
+import json
+import re
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from benchmarks.scaling import block
+
+OUT = Path(__file__).parent / "results"
+SCOPES = ("search", "lme", "consistency", "remap", "transport", "lumped", "stress", "acceleration",
+          "pressure_rate")
+
+
+def _kernel_times(trace_dir, steps):
+    """µs per step of every named kernel in the perfetto trace."""
+    path = glob.glob(f"{trace_dir}/**/*perfetto_trace.json.gz", recursive=True)[0]
+    with gzip.open(path) as f:
+        trace = json.load(f)
+    events = trace["traceEvents"] if isinstance(trace, dict) else trace
+    total = collections.Counter()
+    for e in events:
+        if e.get("ph") == "X":
+            total[e["name"]] += e.get("dur", 0) / steps
+    return total
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--mode", default="remap", choices=("remap", "no_remap"))
+    ap.add_argument("--side", type=int, default=80)
+    ap.add_argument("--steps", type=int, default=50)
+    args = ap.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)
+    from otmjax import integrators, stabilization
+    from otmjax.simulate import _jit_chunk
+    from otmjax.step import build_model, initial_state
+
+    opts = {"remap": {"remap_every": 1, "neighbor_every": 10}, "no_remap": {"remap_every": 0}}[args.mode]
+    scene, params = block(args.side, **opts)
+    model = build_model(scene, params, stabilization.get("adaptive"))
+    state = initial_state(model, params)
+    integ = integrators.get("leapfrog")
+
+    def run(s):
+        return _jit_chunk(integ, model, params, s, 1e-5, args.steps)
+
+    jax.block_until_ready(run(state))
+    walls = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        jax.block_until_ready(run(state))
+        walls.append(time.perf_counter() - t0)
+    wall_us = float(np.median(walls)) / args.steps * 1e6
+    with tempfile.TemporaryDirectory() as trace_dir:
+        with jax.profiler.trace(trace_dir, create_perfetto_trace=True):
+            jax.block_until_ready(run(state))
+        kernels = _kernel_times(trace_dir, args.steps)
+    compiled = _jit_chunk.lower(integ, model, params, state, 1e-5, args.steps).compile()
+    hlo = compiled.compiled.as_text() if hasattr(compiled, "compiled") else str(compiled)
+    lines = {}
+    for line in hlo.splitlines():
+        m = re.match(r"\s*(?:ROOT )?%?([\w.\-]+) = ", line)
+        if m:
+            lines[m.group(1)] = line
+    by_scope, top = collections.Counter(), collections.defaultdict(list)
+    for name, us in kernels.items():
+        line = lines.get(name)
+        if line is None or re.search(r"\b(conditional|while)\(", line):
+            continue  # not a kernel of the chunk, or a container whose insides are counted
+        m = re.search(r'op_name="([^"]*)"', line)
+        op = m.group(1) if m else ""
+        scope = next((sc for sc in SCOPES if f"/{sc}/" in op + "/"), "other")
+        by_scope[scope] += us
+        top[scope].append((us, name, op.rsplit("/", 1)[-1]))
+    p = scene.n_points
+    print(f"{args.mode}, {p} points, K = {state.nbr.shape[1]}: wall {wall_us / p:.3f} µs per point-step; "
+          f"CPU time {sum(by_scope.values()) / p:.3f}")
+    rows = []
+    for scope, us in by_scope.most_common():
+        biggest = sorted(top[scope], reverse=True)[:4]
+        print(f"  {scope:14s} {us / p:.3f} µs/point  " + ", ".join(f"{n} ({o}) {u:.0f} µs" for u, n, o in biggest))
+        rows.append({"scope": scope, "us_per_point": us / p, "us_per_step": us,
+                     "kernels": [{"name": n, "op": o, "us_per_step": u} for u, n, o in biggest]})
+    OUT.mkdir(exist_ok=True)
+    (OUT / f"profile_{args.mode}.json").write_text(json.dumps({
+        "mode": args.mode, "points": p, "K": int(state.nbr.shape[1]), "wall_us_per_point_step": wall_us / p,
+        "cpu_us_per_point_step": sum(by_scope.values()) / p, "scopes": rows}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
