@@ -203,7 +203,7 @@ def test_lagged_consistency_sweep_matches_sweep_then_apply(monkeypatch):
     # The fast path builds ∇Ñ with ξ from before its sweep (the sweep's residual is then the scatter of ∇Ñ
     # itself), i.e. one re-map behind the straightforward sweep-then-apply. Not round-off: ∇Ñ differs at the
     # level of the correction's own residual. Measured over 1000 leapfrog steps (50 re-maps) of the graded
-    # column: pw differs by 3.9e-6 of max|pw| (1e-4 leaves room; a wrong correction moves pw by percents),
+    # column: pw differs by 3.9e-6 of max|pw| (the bound, 1e-4, leaves room for rounding across platforms),
     # and Σ V ∇Ñ misses b by 3.32e-5 (lagged) and 3.22e-5 (plain) of max|b|, down from 2e-4 at t = 0.
     scene, params, model, _ = _graded_column()
     dt = 0.8 * float(critical_time_step(scene, params))
