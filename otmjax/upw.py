@@ -58,8 +58,7 @@ def interpolate(N, nbr, nodal):
 
 def gradient(dN, nbr, nodal_scalar):
     """∇f = Σ_a f_a ∇N_a at each point (P, d)."""
-    f = gather(nodal_scalar, nbr)
-    return jnp.stack(row_sums(*(dN[..., i] * f for i in range(dN.shape[-1]))), axis=-1)
+    return divergences(dN, nbr, gradient_of=nodal_scalar)[0]
 
 
 def value_and_gradient(N, dN, nbr, nodal_vector):
@@ -71,11 +70,6 @@ def value_and_gradient(N, dN, nbr, nodal_vector):
     sums = row_sums(*(N * vi for vi in v), *(vi * dN[..., j] for vi in v for j in range(d)))
     value = jnp.stack(sums[:d], axis=-1)
     return value, jnp.stack(sums[d:], axis=-1).reshape(value.shape[:1] + (d, d))
-
-
-def divergence(dN, nbr, nodal_vector):
-    """div v = Σ_a ∇N_a · v_a at each point (P,)."""
-    return divergences(dN, nbr, nodal_vector)[0]
 
 
 def divergences(dN, nbr, *nodal_vectors, gradient_of=None):
@@ -144,7 +138,8 @@ def consistent_gradients(N, dN, nbr, volume, boundary, n_nodes, xi, sweeps=1):
         return jnp.stack([dN[..., i] + N * (x - c[:, None]) for i, (x, c) in enumerate(zip(xi_nb, mean))], axis=-1)
 
     dn = corrected(xi)
-    for _ in range(sweeps):
+    for sweep in range(sweeps):
         xi = xi - (scatter(volume[:, None, None] * dn, nbr, n_nodes) - boundary) / m
-        dn = corrected(xi) if _ < sweeps - 1 else dn
+        if sweep < sweeps - 1:  # the last sweep's ξ is for the next call
+            dn = corrected(xi)
     return dn, xi
