@@ -24,6 +24,7 @@ from .step import (
     embed3,
     initial_state,
     lumped_matrices,
+    node_table,
     shape_functions,
 )
 from .timestep import critical_time_step
@@ -55,11 +56,12 @@ def step_jacobian(scene: Scene, params: Params, *, integrator="leapfrog", stabil
         n = 1.0 - (1.0 - params.n0) / J
         dN, _ = consistent(model, shape.N, shape.dN, s0.nbr, volume, s0.xi, XI_COLD_SWEEPS)
         rho = n * params.rho_w + (1 - n) * params.rho_s
-        mass, storage = lumped_matrices(model, params, shape.N, s0.nbr, rho, n, volume)
+        table, _ = node_table(model, shape.N, dN, s0.nbr, s0.mask)
+        mass, storage = lumped_matrices(model, params, shape.N, s0.nbr, rho, n, volume, table)
         tau, _, _ = scene.material.stress(params, embed3(F), embed3(F), s0.history)
         return s0.__class__(**{
             **{k: getattr(s0, k) for k in s0.__dataclass_fields__},
-            **f, "x": x, "N": shape.N, "dN": dN, "J": J, "n": n, "rho": rho, "volume": volume,
+            **f, "x": x, "N": shape.N, "dN": dN, "by_node": table, "J": J, "n": n, "rho": rho, "volume": volume,
             "mass": mass, "storage": storage,
             "sigma": tau[..., :d, :d] / J[:, None, None],
         })

@@ -39,6 +39,8 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
+from .upw import row_sums
+
 
 class Stabilization(eqx.Module):
     """Static description of the added pressure terms (see module docstring)."""
@@ -75,8 +77,11 @@ def dynamic_weight(mass, v, storage, pw, q0: float):
 
     Smooth where any pore pressure is stored (gradients through the weight are exact); 0 at rest.
     """
-    kinetic = 0.5 * jnp.sum(mass[:, None] * v**2)
-    stored = q0 * 0.5 * jnp.sum(storage * pw**2)
+    # both sums in one variadic reduce: as two, XLA CPU (0.10) hands each to a YNNPACK call costing ~65 µs
+    # on 6,561 nodes, 0.02 µs per point-step of the 6,400-point block
+    speed2 = sum(v[:, i] ** 2 for i in range(v.shape[-1]))  # not jnp.sum(axis=-1): another YNNPACK call
+    kinetic, stored = (0.5 * x[0] for x in row_sums((mass * speed2)[None], (storage * pw**2)[None]))
+    stored = q0 * stored
     # no stored energy (at rest, or pw = 0 everywhere): W = 1 if anything moves, else 0. The double
     # `where` keeps derivatives finite there (K/tiny would give 0·0/0 in forward mode at rest).
     some = stored > jnp.finfo(pw.dtype).tiny

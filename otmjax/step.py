@@ -34,6 +34,8 @@ class Model(eqx.Module):
     radius: Any  # (P,) per-point neighbour search radius: the LME cut-off of the point's spacing
     probe_N: Any  # (n_probes, K) LME weights of the probes in the initial configuration
     probe_nbr: Any  # (n_probes, K)
+    # M of the table read by node (``upw.ByNode``) when the scene never re-maps, else 0 (sums by scatter)
+    by_node_width: int = eqx.field(static=True, default=0)
 
 
 def embed3(F):
@@ -66,11 +68,19 @@ def build_model(scene: Scene, params: Params, stabilization: Stabilization) -> M
     """
     radius = np.asarray(cutoff_radius(scene.point_spacing, float(params.gamma_lme), scene.lme_tol0))
     capacity = scene.capacity
+    table = None
+    if capacity is None or not scene.remap_every:
+        table = neighbor_table(scene.points, scene.nodes, radius, capacity=None)
     if capacity is None:
-        need = int(neighbor_table(scene.points, scene.nodes, radius, capacity=None).count.max())
+        need = int(table.count.max())
         # the search at t = 0 is the only one when the scene never re-maps or never re-searches: no slack
         searches = scene.remap_every > 0 and scene.neighbor_every > 0
         capacity = math.ceil(scene.capacity_slack * need) if searches else need
+    # a scene that never re-maps keeps its shape functions: its sums into nodes read the table by node
+    width = 0
+    if not scene.remap_every:
+        listed = np.asarray(table.neighbors)[np.asarray(table.mask)]
+        width = int(np.bincount(listed, minlength=scene.n_nodes).max())
     grid = CellGrid.build(scene.nodes, float(radius.max()), capacity=capacity)
     if scene.probes:
         pos = jnp.asarray(np.array([p for _, p in scene.probes], dtype=float))
@@ -80,7 +90,7 @@ def build_model(scene: Scene, params: Params, stabilization: Stabilization) -> M
     else:
         probe_N = jnp.zeros((0, grid.capacity))
         probe_nbr = jnp.zeros((0, grid.capacity), jnp.int32)
-    return Model(scene, stabilization, grid, radius, probe_N, probe_nbr)
+    return Model(scene, stabilization, grid, radius, probe_N, probe_nbr, width)
 
 
 @eqx.filter_jit
@@ -122,8 +132,20 @@ def consistent(model: Model, N, dN, nbr, volume, xi, sweeps=1):
     return upw.consistent_gradients(N, dN, nbr, volume, boundary, sc.n_nodes, xi, sweeps)
 
 
-def lumped_matrices(model: Model, params: Params, N, nbr, rho, n, volume):
-    """Lumped mass Σ N ρV (Eq. 10) and pressure storage Σ N V/Q (Q = Kw/n, Eq. 7), in one scatter."""
+def node_table(model: Model, N, dN, nbr, mask):
+    """(``upw.ByNode``, overflow): the table read by node for a scene that never re-maps, else width 0."""
+    if model.by_node_width:
+        return upw.by_node(N, dN, nbr, mask, model.scene.n_nodes, model.by_node_width)
+    nn, d = model.scene.n_nodes, dN.shape[-1]
+    return upw.ByNode(jnp.zeros((nn, 0), jnp.int32), jnp.zeros((nn, 0), N.dtype),
+                      jnp.zeros((nn, 0, d), dN.dtype)), jnp.array(False)
+
+
+def lumped_matrices(model: Model, params: Params, N, nbr, rho, n, volume, by_node=None):
+    """Lumped mass Σ N ρV (Eq. 10) and pressure storage Σ N V/Q (Q = Kw/n, Eq. 7), in one scatter (or one
+    reduce read by node, ``by_node``, when the scene keeps its table)."""
+    if model.by_node_width:
+        return upw.node_sums(by_node, values=(rho * volume, volume * n / params.Kw))
     weights = jnp.stack([rho * volume, volume * n / params.Kw], axis=-1)
     both = upw.scatter(N[..., None] * weights[:, None, :], nbr, model.scene.n_nodes)
     return both[:, 0], both[:, 1]
@@ -146,9 +168,10 @@ def initial_state(model: Model, params: Params, dtype=None) -> State:
                                                  nbr0 > 0, search=True)
     volume = jnp.asarray(sc.volumes, dtype)
     dN, xi = consistent(model, shape.N, shape.dN, nbr, volume, jnp.zeros((nn, d), dtype), XI_COLD_SWEEPS)
+    table, wide = node_table(model, shape.N, dN, nbr, mask)
     n0 = jnp.broadcast_to(params.n0, (p,)).astype(dtype)
     rho = n0 * params.rho_w + (1 - n0) * params.rho_s
-    mass, storage = lumped_matrices(model, params, shape.N, nbr, rho, n0, volume)
+    mass, storage = lumped_matrices(model, params, shape.N, nbr, rho, n0, volume, table)
     zeros_n = jnp.zeros((nn, d), dtype)
     state = State(
         t=jnp.zeros((), dtype), step=jnp.zeros((), jnp.int32),
@@ -156,8 +179,8 @@ def initial_state(model: Model, params: Params, dtype=None) -> State:
         pw_rate=jnp.zeros(nn, dtype), mass=mass, storage=storage,
         xp=xp, H=jnp.zeros((p, d, d), dtype), J=jnp.ones(p, dtype), n=n0,
         rho=rho, volume=volume, sigma=jnp.zeros((p, d, d), dtype), history=sc.material.init_history(p, dtype),
-        eps_p=jnp.zeros(p, dtype), nbr=nbr, mask=mask, N=shape.N, dN=dN, xi=xi, lam=shape.lam,
-        lme_ok=shape.converged, overflow=overflow,
+        eps_p=jnp.zeros(p, dtype), nbr=nbr, mask=mask, N=shape.N, dN=dN, by_node=table, xi=xi, lam=shape.lam,
+        lme_ok=shape.converged, overflow=overflow | wide,
     )
     a, a_pw = acceleration(model, params, state, state.pw, state.t)
     return eqx.tree_at(lambda s: (s.a, s.a_pw), state, (a, a_pw))
@@ -222,7 +245,7 @@ def move(model: Model, params: Params, s: State, du) -> State:
     with jax.named_scope("remap"):
         nbr, mask, N, dN, xi, lam, ok, overflow = _remap(model, params, s, xp, x, volume)
     with jax.named_scope("lumped"):
-        mass, storage = lumped_matrices(model, params, N, nbr, rho, n, volume)
+        mass, storage = lumped_matrices(model, params, N, nbr, rho, n, volume, s.by_node)
     with jax.named_scope("stress"):
         tau, history, eps_p = sc.material.stress(params, embed3(F), embed3(dF), s.history)  # step 6
     sigma = tau[..., :d, :d] / J[:, None, None]
@@ -249,9 +272,15 @@ def acceleration(model: Model, params: Params, s: State, pw, t):
     sc = model.scene
     nn, d = s.x.shape
     pw_p = upw.interpolate(s.N, s.nbr, pw)
-    parts = jnp.concatenate([s.sigma, pw_p[:, None, None] * jnp.eye(d, dtype=pw.dtype)], axis=1)  # [σ'; pw I]
-    f = upw.nodal_force(s.dN, s.nbr, s.volume, parts, nn)  # one scatter for both parts
-    f_eff, f_pw = f[:, :d], f[:, d:]  # Rs and Rpw of Eq. 9
+    if model.by_node_width:  # Σ V σ' ∇N and Σ V pw ∇N read by node, one reduce
+        V = s.volume[:, None]
+        f = upw.node_sums(s.by_node, divergences=tuple(V * s.sigma[:, i] for i in range(d)),
+                          gradients=(s.volume * pw_p,))
+        f_eff, f_pw = jnp.stack(f[:d], axis=-1), jnp.stack(f[d:], axis=-1)
+    else:
+        parts = jnp.concatenate([s.sigma, pw_p[:, None, None] * jnp.eye(d, dtype=pw.dtype)], axis=1)  # [σ'; pw I]
+        f = upw.nodal_force(s.dN, s.nbr, s.volume, parts, nn)  # one scatter for both parts
+        f_eff, f_pw = f[:, :d], f[:, d:]  # Rs and Rpw of Eq. 9
     f_ext = params.load * sc.load_history(t) * jnp.asarray(sc.traction, pw.dtype)
     if sc.gravity:
         f_ext = f_ext + s.mass[:, None] * gravity_vector(params, d, pw.dtype)
@@ -332,5 +361,10 @@ def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw):
         if stab.projection:
             density = density + alpha * s.rho * div_wide[0]
     density = density + c_acc * div_a
-    rhs = upw.weak_source_and_flux(s.N, s.dN, s.nbr, s.volume, density, flux, nn)
+    if model.by_node_width:
+        source, divergence = upw.node_sums(s.by_node, values=(s.volume * density,),
+                                           divergences=(s.volume[:, None] * flux,))
+        rhs = source + divergence
+    else:
+        rhs = upw.weak_source_and_flux(s.N, s.dN, s.nbr, s.volume, density, flux, nn)
     return jnp.where(jnp.asarray(sc.drained), 0.0, rhs / s.storage)

@@ -3,10 +3,16 @@
 Every operator is a gather from the point's K neighbour nodes or a scatter-add back to nodes. Arrays:
 ``N (P, K)``, ``dN (P, K, d)`` (exactly zero in padded slots), ``nbr (P, K)`` node indices, point
 fields with leading ``P``, nodal fields with leading ``Nn``.
+
+While the table does not change, the sums into nodes are faster read by node (``ByNode``, ``node_sums``):
+a gather of point fields from each node's M supporting points instead of a scatter-add.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
@@ -143,3 +149,67 @@ def consistent_gradients(N, dN, nbr, volume, boundary, n_nodes, xi, sweeps=1):
         if sweep < sweeps - 1:  # the last sweep's ξ is for the next call
             dn = corrected(xi)
     return dn, xi
+
+
+class ByNode(eqx.Module):
+    """The neighbour table read by node: for node a, the points whose support holds it, (Nn, M).
+
+    ``points[a, m]`` is the m-th point whose table lists a, ``N[a, m]`` and ``dN[a, m]`` its shape function
+    and gradient there; padded slots carry point 0 with N = ∇N = 0. A width-0 table stands for "not kept"
+    (scenes that re-map: transposing their table again at every re-map costs a sort).
+    """
+
+    points: Any  # (Nn, M) int32
+    N: Any  # (Nn, M)
+    dN: Any  # (Nn, M, d)
+
+    @property
+    def width(self) -> int:
+        return self.points.shape[1]
+
+
+def by_node(N, dN, nbr, mask, n_nodes, width):
+    """(``ByNode`` of width M, overflow): the table (P, K) transposed by a stable sort of its slots by node.
+
+    overflow is True where a node is listed by more than ``width`` points (those slots are dropped)."""
+    P, K = nbr.shape
+    d = dN.shape[-1]
+    node = jnp.where(mask, nbr, n_nodes).ravel()  # padded slots sort last, under a sentinel node
+    order = jnp.argsort(node, stable=True).astype(jnp.int32)
+    node = node[order]
+    first = jnp.searchsorted(node, jnp.arange(n_nodes + 1, dtype=node.dtype))
+    rank = jnp.arange(P * K, dtype=jnp.int32) - first[node]
+    slot = jnp.full((n_nodes + 1, width), P * K, jnp.int32).at[node, rank].set(order, mode="drop")[:n_nodes]
+    pad = slot == P * K
+    safe = jnp.where(pad, 0, slot)
+    count = first[1:] - first[:-1]
+    return ByNode(
+        points=jnp.where(pad, 0, safe // K),
+        N=jnp.where(pad, 0.0, N.reshape(P * K)[safe]),
+        dN=jnp.where(pad[..., None], 0.0, dN.reshape(P * K, d)[safe]),
+    ), jnp.any(count > width)
+
+
+def node_sums(table: ByNode, values=(), divergences=(), gradients=()):
+    """Sums into nodes read by node, in one variadic reduce over the (Nn, M) table: a flat tuple of
+
+    Σ_P N_a w_P (Nn,) for each point scalar w in ``values``, Σ_P ∇N_a · q_P (Nn,) for each point vector q
+    in ``divergences``, and the d components of Σ_P g_P ∇N_a for each point scalar g in ``gradients``.
+
+    The same sums as ``scatter`` in another order (round-off apart), without the scatter-add: at 6,400
+    points, K = 24, the 4-component force 0.088 → 0.035 µs per point and the lumped mass and storage
+    0.046 → 0.016 (measured alone)."""
+    dN = table.dN
+    d = dN.shape[-1]
+    cols = list(values) + [q[:, j] for q in divergences for j in range(d)] + list(gradients)
+    # One gather of packed point rows. The stack also makes XLA write the point fields out first: gathered
+    # one by one, their producers (the whole stress law, for the force) were fused into the gather and
+    # recomputed for every slot (the force's reduce 520 µs per step, not 143, at 6,400 points).
+    packed = jnp.stack(cols, axis=-1)[table.points]  # (Nn, M, C)
+    col = iter(packed[..., i] for i in range(len(cols)))
+    terms = [table.N * next(col) for _ in values]
+    terms += [sum(dN[..., j] * next(col) for j in range(d)) for _ in divergences]
+    for _ in gradients:
+        gp = next(col)
+        terms += [dN[..., j] * gp for j in range(d)]
+    return row_sums(*terms)

@@ -131,6 +131,57 @@ def test_written_out_contractions_match_the_einsums():
     assert np.abs(np.asarray(div_u) - np.asarray(jnp.einsum("pkd,pkd->p", dN, u[nbr]))).max() < 1e-13
 
 
+def test_sums_read_by_node_match_the_scatters():
+    # upw.by_node transposes the table by a sort; node_sums must give what the scatters give (same sums in
+    # another order: a few ulps of the O(10) values), padded slots (mask False, N = ∇N = 0) included, and
+    # flag a table wider than the width it is given.
+    rng = np.random.default_rng(4)
+    P, K, n, d = 50, 8, 40, 2
+    nbr = rng.integers(0, n, (P, K))
+    mask = rng.random((P, K)) < 0.8
+    N = jnp.asarray(np.where(mask, rng.random((P, K)), 0.0))
+    dN = jnp.asarray(np.where(mask[..., None], rng.standard_normal((P, K, d)), 0.0))
+    nbr, mask = jnp.asarray(np.where(mask, nbr, 0)), jnp.asarray(mask)
+    width = int(np.bincount(np.asarray(nbr)[np.asarray(mask)], minlength=n).max())
+    table, overflow = upw.by_node(N, dN, nbr, mask, n, width)
+    assert table.width == width and not bool(overflow)
+    w, g = jnp.asarray(rng.standard_normal(P)), jnp.asarray(rng.standard_normal(P))
+    q = jnp.asarray(rng.standard_normal((P, d)))
+    value, divergence, *gradient = upw.node_sums(table, values=(w,), divergences=(q,), gradients=(g,))
+    assert np.abs(np.asarray(value - upw.scatter(N * w[:, None], nbr, n))).max() < 1e-13
+    div_ref = upw.scatter((dN * q[:, None, :]).sum(-1), nbr, n)
+    assert np.abs(np.asarray(divergence - div_ref)).max() < 1e-13
+    grad_ref = upw.scatter(dN * g[:, None, None], nbr, n)
+    assert np.abs(np.asarray(jnp.stack(gradient, -1) - grad_ref)).max() < 1e-13
+    assert bool(upw.by_node(N, dN, nbr, mask, n, width - 1)[1])
+
+
+def test_a_scene_that_never_remaps_sums_by_node_with_the_result_of_the_scatters():
+    # A scene that never re-maps reads its sums into nodes by node (upw.node_sums); reference: the same
+    # model with the scatters (by_node_width 0). Same sums in another order, 200 steps of the leapfrog with
+    # the adaptive stabilization: measured 5.5e-16 of max|pw|, 1e-12 leaves room for the run's growth of
+    # round-off; the gradient with respect to k agrees to 1e-10 (measured 1.7e-16).
+    import dataclasses
+
+    scene, params = scenes.get("consolidation", height=2.0, spacing=0.25, width=1.0, remap_every=0)
+    fast = build_model(scene, params, get_stabilization("adaptive"))
+    plain = dataclasses.replace(fast, by_node_width=0)
+    assert fast.by_node_width > 0
+
+    def final_pw(model, k, steps):
+        p = params.replace(k=k)
+        state, _ = _run_chunk(get_integrator("leapfrog"), model, p, initial_state(model, p), 1e-5, steps)
+        return state.pw
+
+    a, b = (np.asarray(jax.jit(lambda k, m=m: final_pw(m, k, 200))(params.k)) for m in (fast, plain))
+    scale = float(np.abs(b).max())
+    assert scale > 0
+    assert float(np.abs(a - b).max()) <= 1e-12 * scale
+    node = int(np.argmax(np.abs(b)))
+    ga, gb = (float(jax.jit(jax.grad(lambda k, m=m: final_pw(m, k, 40)[node]))(params.k)) for m in (fast, plain))
+    assert gb != 0 and abs(ga - gb) <= 1e-10 * abs(gb)
+
+
 def test_a_scene_that_never_searches_again_gets_no_spare_slots_and_the_same_result():
     # Without re-search the initial table is the only one, so K is exactly its largest count (no slack).
     # Reference: the same run with 50 % spare (padded) slots, which carry N = ∇N = 0: same sums plus zeros,
