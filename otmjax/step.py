@@ -18,6 +18,7 @@ import numpy as np
 from . import upw
 from .analytic import p_wave_speed
 from .lme import cutoff_radius, lme_shape_functions
+from .materials._common import matmul
 from .neighbors import CellGrid, neighbor_table
 from .params import Params
 from .scene import Scene
@@ -235,7 +236,7 @@ def move(model: Model, params: Params, s: State, du) -> State:
     with jax.named_scope("transport"):
         dxp, dH = upw.value_and_gradient(s.N, s.dN, s.nbr, du)
     xp = s.xp + dxp
-    H = s.H + dH + dH @ s.H  # F_{k+1} = ΔF F_k, written for F - I so that float32 keeps small increments
+    H = s.H + dH + matmul(dH, s.H)  # F_{k+1} = ΔF F_k, written for F - I so that float32 keeps small increments
     eye = jnp.eye(d, dtype=du.dtype)
     F, dF = eye + H, eye + dH
     J = det(F)

@@ -74,6 +74,14 @@ def identity_like(x: Scalars) -> Tensors:
     return jnp.broadcast_to(jnp.eye(3, dtype=x.dtype), x.shape + (3, 3))
 
 
+def matmul(A: Tensors, B: Tensors) -> Tensors:
+    """A @ B for stacks of small matrices, written out as products: XLA CPU runs a batched 3×3 dot as a
+    library call, 90 µs per step on 6,400 points against ~15 µs for products it fuses with their neighbours."""
+    rows = [[sum(A[..., i, k] * B[..., k, j] for k in range(A.shape[-1])) for j in range(B.shape[-1])]
+            for i in range(A.shape[-2])]
+    return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
+
+
 def det3(A: Tensors) -> Scalars:
     """Determinant of 3×3 matrices in closed form (cofactor expansion)."""
     return (

@@ -43,6 +43,7 @@ from ._common import (
     identity_like,
     lame_constants,
     log_from_spectrum,
+    matmul,
     power_from_spectrum,
     safe_norm,
     spectral_decomposition,
@@ -199,7 +200,7 @@ class DruckerPrager(Material):
     def stress(self, params, F: Tensors, dF: Tensors, history: DruckerPragerHistory):
         G, _, K = lame_constants(params.E, params.nu)
         alpha_F, alpha_Q, beta = cone_coefficients(params.phi, params.psi, self.fit)
-        be_trial = dF @ history.be @ jnp.swapaxes(dF, -1, -2)  # Eq. 16
+        be_trial = matmul(matmul(dF, history.be), jnp.swapaxes(dF, -1, -2))  # Eq. 16
         material = (G, K, alpha_F, alpha_Q, beta, params.cohesion, params.hardening)
         tau, be, eps_p = return_map(be_trial, history.eps_p, *material, in_plane=self.in_plane)
         return tau, DruckerPragerHistory(be=be, eps_p=eps_p), eps_p

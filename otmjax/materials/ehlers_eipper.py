@@ -22,6 +22,7 @@ from ._common import (
     det3,
     identity_like,
     lame_constants,
+    matmul,
 )
 
 COMPACTION_GUARD = 1e-9  # gap J − (1 − n0) below which 1/gap is linearly continued
@@ -36,7 +37,7 @@ def _pore_closure(gap: Scalars) -> Scalars:
 
 def kirchhoff_stress(F: Tensors, G, lam, n0) -> Tensors:
     """Kirchhoff effective stress τ' [Pa] (Eq. 15) for shear modulus G, Lamé λ [Pa] and initial porosity n0."""
-    b = F @ jnp.swapaxes(F, -1, -2)
+    b = matmul(F, jnp.swapaxes(F, -1, -2))
     J = det3(F)
     eye = identity_like(J)
     # J/(J − 1 + n0) = 1 + (1 − n0)/(J − 1 + n0)

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from ._common import Material, Scalars, Tensors, check_elastic, det3, identity_like, lame_constants
+from ._common import Material, Scalars, Tensors, check_elastic, det3, identity_like, lame_constants, matmul
 
 
 def kirchhoff_stress(F: Tensors, G, lam) -> Tensors:
     """Kirchhoff effective stress τ' [Pa] of deformation gradients ``F`` for shear modulus G and Lamé λ [Pa]."""
-    b = F @ jnp.swapaxes(F, -1, -2)
+    b = matmul(F, jnp.swapaxes(F, -1, -2))
     J = det3(F)
     eye = identity_like(J)
     return G * (b - eye) + (lam * jnp.log(J))[..., None, None] * eye
