@@ -1,14 +1,15 @@
-"""The floor under the step on XLA:CPU: what its gathers and scatters cost alone, and their sum.
+"""The floor under the step on XLA:CPU: what its gathers and sums into nodes cost alone, and their sum.
 
     python -m benchmarks.primitives
 
 On the no-remap scaling block at 6,400 points (its own table, N and ∇N), each operator of ``otmjax.upw``
 that the leapfrog step calls is timed alone, in a loop whose carry feeds the input (so XLA cannot hoist
-it), median of 5 runs after a warm-up. A no-remap step needs at least these: gathers for ∇pw, div v,
-div ü, div ü_p (one reduce), Δu (value and gradient) and pw at the points; scatters for the pressure rate (1
-component), the lumped mass and storage (2) and the forces (4). Their sum is what any formulation built
-from XLA's gather and scatter pays before the pointwise work (stress, porosity, the integrator).
-JSON in benchmarks/results/primitives.json.
+it), median of 5 runs after a warm-up. A no-remap leapfrog step needs at least: one pass over the table for
+Δu's value and gradient, ∇pw and the divergences of v, ü, ü_p; pw at the points; and three sums into nodes,
+read by node (``upw.node_sums``: mass and storage, the forces, the pressure rate). Their sum is what the
+step pays before its pointwise work (stress, porosity, the integrator). The scatter-adds that a re-mapping
+scene uses for the same sums are timed too (count 0 in the no-remap sum), and the separate passes the
+step used before (count 0). JSON in benchmarks/results/primitives.json.
 """
 
 from __future__ import annotations
@@ -27,6 +28,11 @@ OUT = Path(__file__).parent / "results"
 LOOP = 100
 
 
+def _total(out):
+    """Everything an operator returns, summed: keeps every output alive in the timed loop."""
+    return sum(jnp.sum(x) for x in jax.tree_util.tree_leaves(out))
+
+
 def main():
     jax.config.update("jax_enable_x64", True)
     from otmjax import stabilization, upw
@@ -38,23 +44,34 @@ def main():
     s = initial_state(model, params)
     P, K = s.nbr.shape
     nn = scene.n_nodes
-    data = (s.N, s.dN, s.nbr, s.volume, jnp.ones((P, 4, 2)))
+    table = s.by_node
     # (name, count in one no-remap leapfrog step, operator of a nodal array c and the point data)
     ops = {
-        "gather: gradient of a nodal scalar (∇pw)": (1, lambda c, N, dN, nbr, V, S: upw.gradient(dN, nbr, c[:, 0])),
-        "gather: divergences of three nodal vectors in one reduce (div v, div ü, div ü_p)": (
-            1, lambda c, N, dN, nbr, V, S: sum(upw.divergences(dN, nbr, c, 2.0 * c, c + 1.0))),
-        "gather: value and gradient of a nodal vector (Δu)": (
-            1, lambda c, N, dN, nbr, V, S: upw.value_and_gradient(N, dN, nbr, c)[1]),
+        "gather: one pass for Δu (value and gradient), ∇pw and three divergences": (
+            1, lambda c, N, dN, nbr, V, S, T: _total(upw.point_sums(
+                N, dN, nbr, values_and_gradients=(c,), gradients=(c[:, 0],), divergences=(c, 2.0 * c, c + 1.0)))),
         "gather: interpolation of a nodal scalar (pw at points)": (
-            1, lambda c, N, dN, nbr, V, S: upw.interpolate(N, nbr, c[:, 0])),
+            1, lambda c, N, dN, nbr, V, S, T: upw.interpolate(N, nbr, c[:, 0])),
+        "sum read by node: mass and storage (2 columns)": (
+            1, lambda c, N, dN, nbr, V, S, T: _total(upw.node_sums(T, values=(V * c[:P, 0], V * c[:P, 1])))),
+        "sum read by node: forces, σ' rows and pw (5 columns)": (
+            1, lambda c, N, dN, nbr, V, S, T: _total(upw.node_sums(
+                T, divergences=(S[:, 0] * c[:P], S[:, 1] * c[:P]), gradients=(V * c[:P, 0],)))),
+        "sum read by node: pressure rate, source and flux (3 columns)": (
+            1, lambda c, N, dN, nbr, V, S, T: _total(upw.node_sums(T, values=(V * c[:P, 0],),
+                                                                    divergences=(V[:, None] * c[:P],)))),
         "scatter: weak source and flux, 1 component (pressure rate)": (
-            1, lambda c, N, dN, nbr, V, S: upw.weak_source_and_flux(N, dN, nbr, V, c[:P, 0], c[:P], nn)),
+            0, lambda c, N, dN, nbr, V, S, T: upw.weak_source_and_flux(N, dN, nbr, V, c[:P, 0], c[:P], nn)),
         "scatter: lumped matrices, 2 components (mass, storage)": (
-            1, lambda c, N, dN, nbr, V, S: upw.scatter(N[..., None] * c[:P, None, :], nbr, nn)),
+            0, lambda c, N, dN, nbr, V, S, T: upw.scatter(N[..., None] * c[:P, None, :], nbr, nn)),
         "scatter: nodal force, 4 components": (
-            1, lambda c, N, dN, nbr, V, S: upw.nodal_force(dN, nbr, V, S * c[:P, :1, None], nn)),
+            0, lambda c, N, dN, nbr, V, S, T: upw.nodal_force(dN, nbr, V, jnp.concatenate([S, S], 1) * c[:P, :1, None], nn)),
+        "gather: value and gradient of a nodal vector (Δu) alone": (
+            0, lambda c, N, dN, nbr, V, S, T: upw.value_and_gradient(N, dN, nbr, c)[1]),
+        "gather: ∇pw and three divergences alone": (
+            0, lambda c, N, dN, nbr, V, S, T: _total(upw.divergences(dN, nbr, c, 2.0 * c, c + 1.0, gradient_of=c[:, 0]))),
     }
+    data = (s.N, s.dN, s.nbr, s.volume, jnp.ones((P, 2, 2)), table)
     rows, total = [], 0.0
     c0 = jnp.ones((nn, 2))
     for name, (count, op) in ops.items():

@@ -64,9 +64,10 @@ class Leapfrog(eqx.Module):
         du, v_fixed = _constrain(model, params, s, dt * (s.v + dt * s.a), t1, dt)
         v_half = _fix(model, s.v + dt * s.a) if v_fixed is None else jnp.where(
             jnp.asarray(model.scene.fixed), v_fixed, s.v + dt * s.a)
-        rate = pressure_rate(model, params, s, v_half, s.a, s.pw, s.a_pw)
+        # the pressure rate's pass over the table also transports Δu: both read the shape functions of s
+        rate, transported = pressure_rate(model, params, s, v_half, s.a, s.pw, s.a_pw, transport=du)
         pw1 = s.pw + dt * rate
-        g = move(model, params, s, du)
+        g = move(model, params, s, du, transported)
         a1, a1_pw = acceleration(model, params, g, pw1, t1)
         return eqx.tree_at(
             lambda t: (t.t, t.step, t.v, t.a, t.a_pw, t.pw, t.pw_rate), g, (t1, s.step + 1, v_half, a1, a1_pw, pw1, rate)

@@ -227,14 +227,19 @@ def _remap(model: Model, params: Params, s: State, xp, x, volume):
     return jax.lax.cond((s.step + 1) % sc.remap_every == 0, remap, keep, None)
 
 
-def move(model: Model, params: Params, s: State, du) -> State:
-    """Steps 2-6: move nodes and points by Δu, update ΔF, F, J, V, n, ρ, re-map, lump, and the stress."""
+def move(model: Model, params: Params, s: State, du, transported=None) -> State:
+    """Steps 2-6: move nodes and points by Δu, update ΔF, F, J, V, n, ρ, re-map, lump, and the stress.
+
+    ``transported``: (Σ N Δu, Σ Δu ⊗ ∇N) on the shape functions of ``s`` when the caller has them already
+    (the leapfrog takes them from the pressure rate's pass over the table)."""
     sc = model.scene
     d = sc.dim
     x = s.x + du
     # x_p += Σ Δu_a N_a(x_p,k) and ΔF - I = Σ Δu ⊗ ∇N_a(x_p,k)
-    with jax.named_scope("transport"):
-        dxp, dH = upw.value_and_gradient(s.N, s.dN, s.nbr, du)
+    if transported is None:
+        with jax.named_scope("transport"):
+            transported = upw.value_and_gradient(s.N, s.dN, s.nbr, du)
+    dxp, dH = transported
     xp = s.xp + dxp
     H = s.H + dH + matmul(dH, s.H)  # F_{k+1} = ΔF F_k, written for F - I so that float32 keeps small increments
     eye = jnp.eye(d, dtype=du.dtype)
@@ -333,8 +338,11 @@ def _wide_gradient(model: Model, s: State, pw, a_pw):
 
 
 @jax.named_scope("pressure_rate")
-def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw):
+def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw, transport=None):
     """Step 8 (Eq. 32): dpw/dt at nodes from the weak mass balance, stabilized; zero on drained nodes.
+
+    With ``transport`` (a nodal Δu), returns (dpw/dt, (Σ N Δu, Σ Δu ⊗ ∇N)): ``move``'s transport on the
+    same shape functions, from the same pass over the table (one pass fewer per leapfrog step).
 
     S_a ṗ_a = Σ_P V_P [-N_a div v + N_a c_ü div ü + ∇N_a · q], with the storage S_a = Σ_P N_a V_P/Q_P
     (Q = Kw/n, Eq. 7), c_ü = κρw (+ the stabilization's αρ term) and the flux
@@ -345,7 +353,9 @@ def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw):
     stab = model.stabilization
     nn, d = s.x.shape
     fields = (v, a) + ((_wide_gradient(model, s, pw, a_pw),) if stab.uses_alpha and stab.projection else ())
-    grad_pw, div_v, div_a, *div_wide = upw.divergences(s.dN, s.nbr, *fields, gradient_of=pw)  # one pass over ∇N
+    moved, (grad_pw,), (div_v, div_a, *div_wide) = upw.point_sums(  # one pass over the table
+        s.N, s.dN, s.nbr, values_and_gradients=() if transport is None else (transport,), gradients=(pw,),
+        divergences=fields)
     flux = -params.kappa * grad_pw
     if sc.gravity:
         flux = flux + params.kappa * params.rho_w * gravity_vector(params, d, pw.dtype)
@@ -368,4 +378,5 @@ def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw):
         rhs = source + divergence
     else:
         rhs = upw.weak_source_and_flux(s.N, s.dN, s.nbr, s.volume, density, flux, nn)
-    return jnp.where(jnp.asarray(sc.drained), 0.0, rhs / s.storage)
+    rate = jnp.where(jnp.asarray(sc.drained), 0.0, rhs / s.storage)
+    return rate if transport is None else (rate, moved[0])

@@ -71,11 +71,7 @@ def value_and_gradient(N, dN, nbr, nodal_vector):
     """(Σ_a N_a v_a (P, d), Σ_a v_a ⊗ ∇N_a (P, d, d)): per-component gathers and one variadic reduce.
 
     The second is the (velocity) gradient, whose trace is the divergence (B m in Eq. 10)."""
-    d = dN.shape[-1]
-    v = [gather(nodal_vector[:, i], nbr) for i in range(d)]
-    sums = row_sums(*(N * vi for vi in v), *(vi * dN[..., j] for vi in v for j in range(d)))
-    value = jnp.stack(sums[:d], axis=-1)
-    return value, jnp.stack(sums[d:], axis=-1).reshape(value.shape[:1] + (d, d))
+    return point_sums(N, dN, nbr, values_and_gradients=(nodal_vector,))[0][0]
 
 
 def divergences(dN, nbr, *nodal_vectors, gradient_of=None):
@@ -85,13 +81,35 @@ def divergences(dN, nbr, *nodal_vectors, gradient_of=None):
     The pressure rate's ∇pw and two or three divergences in one pass over ∇N, not four einsums: 0.99 → 0.86
     µs per point-step with re-mapping, 0.39 → 0.35 without at 6,400 points (the gradient's share, ~3 %, at
     10³ and 10⁵ points, where the step is bound by memory traffic over the (P, K) arrays)."""
+    _, grads, divs = point_sums(None, dN, nbr, gradients=() if gradient_of is None else (gradient_of,),
+                                divergences=nodal_vectors)
+    return tuple(grads) + tuple(divs)
+
+
+def point_sums(N, dN, nbr, *, values_and_gradients=(), gradients=(), divergences=()):
+    """Several nodal fields at the points in one pass over the table (per-component gathers, one variadic
+    reduce): ([(Σ N v (P, d), Σ v ⊗ ∇N (P, d, d)) for v in values_and_gradients], [Σ f ∇N (P, d) for the
+    scalars f in gradients], [Σ v · ∇N (P,) for v in divergences]). ``N`` is read only for the values."""
     d = dN.shape[-1]
-    sums = [sum(dN[..., i] * gather(v[:, i], nbr) for i in range(d)) for v in nodal_vectors]
-    if gradient_of is None:
-        return row_sums(*sums)
-    f = gather(gradient_of, nbr)
-    out = row_sums(*(dN[..., i] * f for i in range(d)), *sums)
-    return (jnp.stack(out[:d], axis=-1),) + out[d:]
+    terms = []
+    for v in values_and_gradients:
+        g = [gather(v[:, i], nbr) for i in range(d)]
+        terms += [N * gi for gi in g] + [gi * dN[..., j] for gi in g for j in range(d)]
+    for f in gradients:
+        g = gather(f, nbr)
+        terms += [dN[..., i] * g for i in range(d)]
+    terms += [sum(dN[..., i] * gather(v[:, i], nbr) for i in range(d)) for v in divergences]
+    out = iter(row_sums(*terms)) if terms else iter(())
+
+    def take(n):
+        return [next(out) for _ in range(n)]
+
+    pairs = []
+    for _ in values_and_gradients:
+        value = jnp.stack(take(d), axis=-1)
+        pairs.append((value, jnp.stack(take(d * d), axis=-1).reshape(value.shape[:1] + (d, d))))
+    grads = [jnp.stack(take(d), axis=-1) for _ in gradients]
+    return pairs, grads, take(len(divergences))
 
 
 def lumped(N, nbr, point_weight, n_nodes):
