@@ -186,5 +186,8 @@ def _read_tree(node):
     cls = getattr(importlib.import_module(module), qualname)
     obj = object.__new__(cls)  # as a pytree unflatten does: no __init__, fields set directly
     for fld in dataclasses.fields(cls):
+        if fld.name not in node:
+            raise ValueError(f"state file has no {node.name}/{fld.name}: it was written by an older otmjax "
+                             f"(version {node.file.attrs.get('version', '?')}); run the scene again from rest")
         object.__setattr__(obj, fld.name, _read_tree(node[fld.name]))
     return obj

@@ -158,9 +158,10 @@ def test_sums_read_by_node_match_the_scatters():
 
 def test_a_scene_that_never_remaps_sums_by_node_with_the_result_of_the_scatters():
     # A scene that never re-maps reads its sums into nodes by node (upw.node_sums); reference: the same
-    # model with the scatters (by_node_width 0). Same sums in another order, 200 steps of the leapfrog with
-    # the adaptive stabilization: measured 5.5e-16 of max|pw|, 1e-12 leaves room for the run's growth of
-    # round-off; the gradient with respect to k agrees to 1e-10 (measured 1.7e-16).
+    # model with the scatters (by_node_width 0). Same sums in another order, 100 steps of the leapfrog with
+    # the adaptive stabilization: pw measured 2.7e-16 of max|pw| apart (5.5e-16 after 200), 1e-12 leaves
+    # room for the run's growth of round-off; the reverse-mode gradient of Σ pw² with respect to k (which
+    # runs the transposed sums, scatters for the by-node ones) 2.6e-16 apart, bar 1e-10.
     import dataclasses
 
     scene, params = scenes.get("consolidation", height=2.0, spacing=0.25, width=1.0, remap_every=0)
@@ -168,18 +169,20 @@ def test_a_scene_that_never_remaps_sums_by_node_with_the_result_of_the_scatters(
     plain = dataclasses.replace(fast, by_node_width=0)
     assert fast.by_node_width > 0
 
-    def final_pw(model, k, steps):
-        p = params.replace(k=k)
-        state, _ = _run_chunk(get_integrator("leapfrog"), model, p, initial_state(model, p), 1e-5, steps)
-        return state.pw
+    def value_and_grad(model):
+        def loss(k):
+            p = params.replace(k=k)
+            state, _ = _run_chunk(get_integrator("leapfrog"), model, p, initial_state(model, p), 1e-5, 100)
+            return jnp.sum(state.pw**2), state.pw
 
-    a, b = (np.asarray(jax.jit(lambda k, m=m: final_pw(m, k, 200))(params.k)) for m in (fast, plain))
-    scale = float(np.abs(b).max())
+        (_, pw), grad = jax.jit(jax.value_and_grad(loss, has_aux=True))(params.k)
+        return pw, grad
+
+    (a, ga), (b, gb) = value_and_grad(fast), value_and_grad(plain)
+    scale = float(np.abs(np.asarray(b)).max())
     assert scale > 0
-    assert float(np.abs(a - b).max()) <= 1e-12 * scale
-    node = int(np.argmax(np.abs(b)))
-    ga, gb = (float(jax.jit(jax.grad(lambda k, m=m: final_pw(m, k, 40)[node]))(params.k)) for m in (fast, plain))
-    assert gb != 0 and abs(ga - gb) <= 1e-10 * abs(gb)
+    assert float(np.abs(np.asarray(a - b)).max()) <= 1e-12 * scale
+    assert float(gb) != 0 and abs(float(ga - gb)) <= 1e-10 * abs(float(gb))
 
 
 def test_a_scene_that_never_searches_again_gets_no_spare_slots_and_the_same_result():

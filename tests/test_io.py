@@ -42,6 +42,17 @@ def test_state_round_trips_every_leaf(tmp_path, run):
         assert json.loads(f.attrs["params"]) == params.as_dict()
 
 
+def test_load_state_names_a_field_an_older_file_lacks(tmp_path, run):
+    # a file from before a State field existed (by_node, session 5) must say so, not raise a bare KeyError
+    scene, _, res = run
+    path = tmp_path / "old.h5"
+    save_state(path, res.final, scene_name=scene.name)
+    with h5py.File(path, "a") as f:
+        del f["state/by_node"]
+    with pytest.raises(ValueError, match="no /state/by_node: it was written by an older otmjax"):
+        load_state(path)
+
+
 def test_load_state_refuses_other_files(tmp_path):
     path = tmp_path / "other.h5"
     with h5py.File(path, "w") as f:
