@@ -69,7 +69,8 @@ def main():
         "gather: value and gradient of a nodal vector (Δu) alone": (
             0, lambda c, N, dN, nbr, V, S, T: upw.value_and_gradient(N, dN, nbr, c)[1]),
         "gather: ∇pw and three divergences alone": (
-            0, lambda c, N, dN, nbr, V, S, T: _total(upw.divergences(dN, nbr, c, 2.0 * c, c + 1.0, gradient_of=c[:, 0]))),
+            0, lambda c, N, dN, nbr, V, S, T: _total(upw.point_sums(
+                None, dN, nbr, gradients=(c[:, 0],), divergences=(c, 2.0 * c, c + 1.0)))),
     }
     data = (s.N, s.dN, s.nbr, s.volume, jnp.ones((P, 2, 2)), table)
     rows, total = [], 0.0

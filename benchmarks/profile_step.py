@@ -4,7 +4,8 @@
 
 The scaling block (``benchmarks.scaling.block``, side² points) runs ``steps`` leapfrog steps in one
 compiled chunk under ``jax.profiler``; every fused kernel in the trace is mapped to its HLO instruction,
-whose op name carries the ``jax.named_scope`` of the step function that produced it (``transport``,
+whose op name carries the ``jax.named_scope`` of the step function that produced it (``transport``: the
+predictor–corrector's; the leapfrog transports Δu inside ``pressure_rate``'s pass,
 ``remap/search``, ``remap/lme``, ``remap/consistency``, ``lumped``, ``stress``, ``acceleration``,
 ``pressure_rate``; "other" is the integrator's own work). Reported: µs of CPU time per step and per
 point for each scope, and its largest kernels. CPU time exceeds wall time where XLA runs kernels on

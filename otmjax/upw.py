@@ -64,7 +64,7 @@ def interpolate(N, nbr, nodal):
 
 def gradient(dN, nbr, nodal_scalar):
     """∇f = Σ_a f_a ∇N_a at each point (P, d)."""
-    return divergences(dN, nbr, gradient_of=nodal_scalar)[0]
+    return point_sums(None, dN, nbr, gradients=(nodal_scalar,))[1][0]
 
 
 def value_and_gradient(N, dN, nbr, nodal_vector):
@@ -74,22 +74,14 @@ def value_and_gradient(N, dN, nbr, nodal_vector):
     return point_sums(N, dN, nbr, values_and_gradients=(nodal_vector,))[0][0]
 
 
-def divergences(dN, nbr, *nodal_vectors, gradient_of=None):
-    """The divergences of several nodal vector fields on the same ∇N in one variadic reduce: a tuple of (P,);
-    with ``gradient_of`` (a nodal scalar) its gradient (P, d) first, from the same reduce.
-
-    The pressure rate's ∇pw and two or three divergences in one pass over ∇N, not four einsums: 0.99 → 0.86
-    µs per point-step with re-mapping, 0.39 → 0.35 without at 6,400 points (the gradient's share, ~3 %, at
-    10³ and 10⁵ points, where the step is bound by memory traffic over the (P, K) arrays)."""
-    _, grads, divs = point_sums(None, dN, nbr, gradients=() if gradient_of is None else (gradient_of,),
-                                divergences=nodal_vectors)
-    return tuple(grads) + tuple(divs)
-
-
 def point_sums(N, dN, nbr, *, values_and_gradients=(), gradients=(), divergences=()):
     """Several nodal fields at the points in one pass over the table (per-component gathers, one variadic
     reduce): ([(Σ N v (P, d), Σ v ⊗ ∇N (P, d, d)) for v in values_and_gradients], [Σ f ∇N (P, d) for the
-    scalars f in gradients], [Σ v · ∇N (P,) for v in divergences]). ``N`` is read only for the values."""
+    scalars f in gradients], [Σ v · ∇N (P,) for v in divergences]). ``N`` is read only for the values.
+
+    The pressure rate's ∇pw and two or three divergences in one pass, not four einsums: 0.99 → 0.86 µs per
+    point-step with re-mapping, 0.39 → 0.35 without at 6,400 points; the leapfrog's transport of Δu in the
+    same pass, one pass fewer (0.217 → 0.203 without re-mapping, A/B)."""
     d = dN.shape[-1]
     terms = []
     for v in values_and_gradients:
@@ -215,8 +207,8 @@ def node_sums(table: ByNode, values=(), divergences=(), gradients=()):
     in ``divergences``, and the d components of Σ_P g_P ∇N_a for each point scalar g in ``gradients``.
 
     The same sums as ``scatter`` in another order (round-off apart), without the scatter-add: at 6,400
-    points, K = 24, the 4-component force 0.088 → 0.035 µs per point and the lumped mass and storage
-    0.046 → 0.016 (measured alone)."""
+    points, K = 24 (``benchmarks.primitives``, each alone) the force 0.115 → 0.028 µs per point, the mass
+    and storage 0.057 → 0.025, the pressure rate 0.046 → 0.027."""
     dN = table.dN
     d = dN.shape[-1]
     cols = list(values) + [q[:, j] for q in divergences for j in range(d)] + list(gradients)

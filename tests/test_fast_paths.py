@@ -124,9 +124,12 @@ def test_written_out_contractions_match_the_einsums():
     assert np.abs(np.asarray(grad) - np.asarray(grad_ref)).max() < 1e-13
     assert np.abs(np.asarray(upw.gradient(dN, nbr, u[:, 1])) - np.asarray(grad_ref[:, 1])).max() < 1e-13
     w = jnp.asarray(rng.standard_normal((n, d)))
-    for got, field in zip(upw.divergences(dN, nbr, u, w), (u, w), strict=True):
+    for got, field in zip(upw.point_sums(None, dN, nbr, divergences=(u, w))[2], (u, w), strict=True):
         assert np.abs(np.asarray(got) - np.asarray(jnp.einsum("pkd,pkd->p", dN, field[nbr]))).max() < 1e-13
-    grad_w0, div_u = upw.divergences(dN, nbr, u, gradient_of=w[:, 0])
+    pairs, (grad_w0,), (div_u,) = upw.point_sums(N, dN, nbr, values_and_gradients=(u,), gradients=(w[:, 0],),
+                                                 divergences=(u,))
+    assert np.abs(np.asarray(pairs[0][0]) - np.asarray(value_ref)).max() < 1e-13
+    assert np.abs(np.asarray(pairs[0][1]) - np.asarray(grad_ref)).max() < 1e-13
     assert np.abs(np.asarray(grad_w0) - np.asarray(jnp.einsum("pkd,pk->pd", dN, w[nbr, 0]))).max() < 1e-13
     assert np.abs(np.asarray(div_u) - np.asarray(jnp.einsum("pkd,pkd->p", dN, u[nbr]))).max() < 1e-13
 
