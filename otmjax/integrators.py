@@ -5,7 +5,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
-from .step import acceleration, move, prescribed_displacement, pressure_rate
+from .step import lump_and_accelerate, move, prescribed_displacement, pressure_rate
 
 
 def _fix(model, v):
@@ -38,8 +38,8 @@ class PredictorCorrector(eqx.Module):
         if v_fixed is not None:
             v_star = jnp.where(jnp.asarray(model.scene.fixed), v_fixed, v_star)
         pw_star = s.pw + 0.5 * dt * s.pw_rate
-        g = move(model, params, s, du)  # steps 2-6
-        a1, a1_pw = acceleration(model, params, g, pw_star, t1)  # step 7
+        g = move(model, params, s, du, lump=False)  # steps 2-6
+        g, a1, a1_pw = lump_and_accelerate(model, params, g, pw_star, t1)  # steps 4 (mass) and 7
         rate1 = pressure_rate(model, params, g, v_star, a1, pw_star, a1_pw)  # step 8
         v1 = _fix(model, v_star + 0.5 * dt * a1) if v_fixed is None else jnp.where(
             jnp.asarray(model.scene.fixed), v_fixed, v_star + 0.5 * dt * a1)
@@ -67,8 +67,8 @@ class Leapfrog(eqx.Module):
         # the pressure rate's pass over the table also transports Δu: both read the shape functions of s
         rate, transported = pressure_rate(model, params, s, v_half, s.a, s.pw, s.a_pw, transport=du)
         pw1 = s.pw + dt * rate
-        g = move(model, params, s, du, transported)
-        a1, a1_pw = acceleration(model, params, g, pw1, t1)
+        g = move(model, params, s, du, transported, lump=False)
+        g, a1, a1_pw = lump_and_accelerate(model, params, g, pw1, t1)
         return eqx.tree_at(
             lambda t: (t.t, t.step, t.v, t.a, t.a_pw, t.pw, t.pw_rate), g, (t1, s.step + 1, v_half, a1, a1_pw, pw1, rate)
         )

@@ -36,6 +36,18 @@ def row_sums(*arrays):
     (6 sums) 0.054 µs/point against 0.118 for the einsum on a concatenated [N, ∇N] (measured alone, 6,400
     points, K = 27). XLA ran those einsums as batched dots.
     """
+    if len(arrays) == 1 and arrays[0].shape[1] > 1:
+        # A single sum goes as two halves of the row in one variadic reduce: XLA CPU (JAX 0.10) hands a
+        # single reduce to YNNPACK, which took 88 µs for pw at 6,400 points (K = 24, alone), the halves 49.
+        # In the step, XLA had also written the gather out first: 190 µs -> 75 with the halves.
+        x = arrays[0]
+        h = x.shape[1] // 2
+        first, second = _reduce(x[:, :h], x[:, h:2 * h])
+        return (first + second + x[:, 2 * h] if x.shape[1] % 2 else first + second,)
+    return _reduce(*arrays)
+
+
+def _reduce(*arrays):
     zero = jnp.zeros((), arrays[0].dtype)
     return jax.lax.reduce(arrays, (zero,) * len(arrays), lambda a, b: tuple(x + y for x, y in zip(a, b)), (1,))
 
