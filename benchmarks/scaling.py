@@ -44,7 +44,7 @@ def measure(n_side, steps):
     from otmjax import integrators, stabilization
     from otmjax.lme import lme_shape_functions
     from otmjax.simulate import _jit_chunk
-    from otmjax.step import acceleration, beta_of, build_model, embed3, initial_state, pressure_rate
+    from otmjax.step import acceleration, beta_of, build_model, effective_stress, initial_state, pressure_rate
 
     row = {}
     # remap_every given explicitly: the column builder's default (every 20 steps) is a column's choice
@@ -72,8 +72,8 @@ def measure(n_side, steps):
         "lme": lambda c: c + 1e-30 * lme_shape_functions(state.xp + c, state.x, state.nbr, state.mask, beta,
                                                          state.lam).lam,
         "search": lambda c: c + 1e-30 * model.grid(state.xp + c, state.x, model.radius).neighbors[:, :1],
-        "stress": lambda c: c + scene.material.stress(params, embed3(state.F + c[:, :1, None]), embed3(state.F),
-                                                      state.history)[0][:, :2, 0] * 1e-30,
+        "stress": lambda c: c + effective_stress(scene.material, params, state.F + c[:, :1, None], state.F,
+                                                 state.history)[0][:, :2, 0] * 1e-30,
         "assembly": lambda c: c + 1e-30 * jnp.sum(acceleration(model, params, state, state.pw + c[0, 0], 0.0)[0])
         + 1e-30 * jnp.sum(pressure_rate(model, params, state, state.v, state.a, state.pw + c[0, 0], state.a_pw)),
     }

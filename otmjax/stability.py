@@ -21,7 +21,7 @@ from .step import (
     XI_COLD_SWEEPS,
     build_model,
     consistent,
-    embed3,
+    effective_stress,
     initial_state,
     lumped_matrices,
     node_table,
@@ -44,7 +44,6 @@ def step_jacobian(scene: Scene, params: Params, *, integrator="leapfrog", stabil
     dt = cfl * critical_time_step(scene, params)
     z0, unravel = ravel_pytree({k: getattr(s0, k) for k in _EVOLVING})
     X = jnp.asarray(scene.nodes, z0.dtype)
-    d = scene.dim
 
     def as_state(z):
         f = unravel(z)
@@ -58,12 +57,12 @@ def step_jacobian(scene: Scene, params: Params, *, integrator="leapfrog", stabil
         rho = n * params.rho_w + (1 - n) * params.rho_s
         table, _ = node_table(model, shape.N, dN, s0.nbr, s0.mask)
         mass, storage = lumped_matrices(model, params, shape.N, s0.nbr, rho, n, volume, table)
-        tau, _, _ = scene.material.stress(params, embed3(F), embed3(F), s0.history)
+        tau, _, _ = effective_stress(scene.material, params, F, F, s0.history)
         return s0.__class__(**{
             **{k: getattr(s0, k) for k in s0.__dataclass_fields__},
             **f, "x": x, "N": shape.N, "dN": dN, "by_node": table, "J": J, "n": n, "rho": rho, "volume": volume,
             "mass": mass, "storage": storage,
-            "sigma": tau[..., :d, :d] / J[:, None, None],
+            "sigma": tau / J[:, None, None],
         })
 
     def flat_step(z):

@@ -18,7 +18,7 @@ import numpy as np
 from . import upw
 from .analytic import p_wave_speed
 from .lme import cutoff_radius, lme_shape_functions
-from .materials._common import matmul
+from .materials._common import det, matmul
 from .neighbors import CellGrid, neighbor_table
 from .params import Params
 from .scene import Scene
@@ -39,18 +39,12 @@ class Model(eqx.Module):
     by_node_width: int = eqx.field(static=True, default=0)
 
 
-def embed3(F):
-    """Plane strain: a (P, 2, 2) tensor as (P, 3, 3) with 1 in the out-of-plane slot; 3-D passes through."""
-    if F.shape[-1] == 3:
-        return F
-    out = jnp.zeros(F.shape[:-2] + (3, 3), F.dtype).at[..., :2, :2].set(F).at[..., 2, 2].set(1.0)
-    return out
-
-
-def det(F):
+def effective_stress(material, params: Params, F, dF, history):
+    """(τ' (P, d, d), history, εᵖ) at the d×d deformation ``F`` reached by ``dF``: ``material.stress`` in
+    3-D, ``material.plane_strain_stress`` (the in-plane block) in 2-D."""
     if F.shape[-1] == 2:
-        return F[..., 0, 0] * F[..., 1, 1] - F[..., 0, 1] * F[..., 1, 0]
-    return jnp.linalg.det(F)
+        return material.plane_strain_stress(params, F, dF, history)
+    return material.stress(params, F, dF, history)
 
 
 def beta_of(scene: Scene, params: Params):
@@ -260,8 +254,8 @@ def move(model: Model, params: Params, s: State, du, transported=None, lump=True
         mass, storage = lumped_matrices(model, params, N, nbr, rho, n, volume, s.by_node) if lump else (
             s.mass, s.storage)
     with jax.named_scope("stress"):
-        tau, history, eps_p = sc.material.stress(params, embed3(F), embed3(dF), s.history)  # step 6
-    sigma = tau[..., :d, :d] / J[:, None, None]
+        tau, history, eps_p = effective_stress(sc.material, params, F, dF, s.history)  # step 6
+    sigma = tau / J[:, None, None]
     return eqx.tree_at(
         lambda t: (t.x, t.u, t.xp, t.H, t.J, t.volume, t.n, t.rho, t.nbr, t.mask, t.N, t.dN, t.xi, t.lam,
                    t.lme_ok, t.overflow, t.mass, t.storage, t.sigma, t.history, t.eps_p),

@@ -17,7 +17,7 @@ from otmjax.materials import (
     ehlers_eipper,
     neo_hookean,
 )
-from otmjax.materials._common import _jacobi_eigh, lame_constants, log_spd, power_spd
+from otmjax.materials._common import _jacobi_eigh, embed3, lame_constants, log_spd, power_spd
 
 E = 1.0e7
 BASE = {"E": E, "nu": 0.3, "n0": 0.363, "cohesion": 2.0e4, "phi": 30.0, "psi": 10.0, "hardening": 1.0e5}
@@ -323,6 +323,33 @@ def test_in_plane_drucker_prager_matches_the_3d_law():
     for a, b in zip(out_3d, out_2d):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * E)  # the same decomposition to round-off
     np.testing.assert_allclose(grad_2d, grad_3d, rtol=1e-10, atol=1e-10)  # out-of-plane directions included
+
+
+@pytest.mark.parametrize("name", LAWS)
+def test_plane_strain_stress_is_the_in_plane_block_of_the_3d_law(name):
+    """``plane_strain_stress`` of a 2×2 F (the elastic laws' closed forms, the default embedding for
+    Drucker–Prager) against ``stress`` of embed3(F): τ', history and εᵖ and the gradient in F."""
+    rng = np.random.default_rng(7)
+    F2 = jnp.asarray(np.eye(2) + 0.1 * rng.standard_normal((64, 2, 2)))
+    law, params = LAWS[name], make_params(**BASE)
+
+    def both(F2):
+        h0 = law.init_history(F2.shape[0], F2.dtype)
+        planar = law.plane_strain_stress(params, F2, F2, h0)
+        general = law.stress(params, embed3(F2), embed3(F2), h0)
+        return planar, general
+
+    (tau2, hist2, eps2), (tau3, hist3, eps3) = jax.jit(both)(F2)
+    np.testing.assert_allclose(tau2, tau3[:, :2, :2], rtol=1e-12, atol=1e-12 * E)  # same algebra, round-off
+    np.testing.assert_allclose(eps2, eps3, rtol=1e-12, atol=1e-15)
+    for a, b in zip(jax.tree.leaves(hist2), jax.tree.leaves(hist3), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
+    if name == "drucker_prager":
+        assert np.any(eps2 > 0)  # the plastic return was exercised
+    W = WEIGHTS[0][:2, :2]
+    grads = jax.jit(jax.grad(lambda F2: jnp.sum(W * both(F2)[0][0]) / E))(F2)
+    grads_3d = jax.jit(jax.grad(lambda F2: jnp.sum(W * both(F2)[1][0][:, :2, :2]) / E))(F2)
+    np.testing.assert_allclose(grads, grads_3d, rtol=1e-10, atol=1e-12)  # the gradient in F2 too
 
 
 # ---------------------------------------------------------------- random deformations (hypothesis)

@@ -19,7 +19,7 @@ from ._common import (
     Tensors,
     check_elastic,
     check_range,
-    det3,
+    det,
     identity_like,
     lame_constants,
     matmul,
@@ -36,10 +36,13 @@ def _pore_closure(gap: Scalars) -> Scalars:
 
 
 def kirchhoff_stress(F: Tensors, G, lam, n0) -> Tensors:
-    """Kirchhoff effective stress τ' [Pa] (Eq. 15) for shear modulus G, Lamé λ [Pa] and initial porosity n0."""
+    """Kirchhoff effective stress τ' [Pa] (Eq. 15) for shear modulus G, Lamé λ [Pa] and initial porosity n0.
+
+    ``F`` is (..., 3, 3), or a plane-strain (..., 2, 2) block, for which b and J are those of the 3×3
+    ``embed3(F)`` restricted to the plane, and so is τ'."""
     b = matmul(F, jnp.swapaxes(F, -1, -2))
-    J = det3(F)
-    eye = identity_like(J)
+    J = det(F)
+    eye = identity_like(J, F.shape[-1])
     # J/(J − 1 + n0) = 1 + (1 − n0)/(J − 1 + n0)
     volumetric = lam * n0**2 * (J / n0 - 1.0 - (1.0 - n0) * _pore_closure(J - 1.0 + n0))  # Eq. 15
     return G * (b - eye) + volumetric[..., None, None] * eye
@@ -61,6 +64,9 @@ class EhlersEipper(Material):
         G, lam, _ = lame_constants(params.E, params.nu)
         tau = kirchhoff_stress(F, G, lam, params.n0)
         return tau, history, jnp.zeros(F.shape[:-2], tau.dtype)
+
+    def plane_strain_stress(self, params, F: Tensors, dF: Tensors, history):
+        return self.stress(params, F, dF, history)  # kirchhoff_stress of a 2×2 F is the in-plane block
 
     def validate(self, params) -> None:
         validate(params)

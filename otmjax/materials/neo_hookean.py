@@ -9,14 +9,17 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from ._common import Material, Scalars, Tensors, check_elastic, det3, identity_like, lame_constants, matmul
+from ._common import Material, Scalars, Tensors, check_elastic, det, identity_like, lame_constants, matmul
 
 
 def kirchhoff_stress(F: Tensors, G, lam) -> Tensors:
-    """Kirchhoff effective stress τ' [Pa] of deformation gradients ``F`` for shear modulus G and Lamé λ [Pa]."""
+    """Kirchhoff effective stress τ' [Pa] of deformation gradients ``F`` for shear modulus G and Lamé λ [Pa].
+
+    ``F`` is (..., 3, 3), or a plane-strain (..., 2, 2) block, for which b and J are those of the 3×3
+    ``embed3(F)`` restricted to the plane, and so is τ'."""
     b = matmul(F, jnp.swapaxes(F, -1, -2))
-    J = det3(F)
-    eye = identity_like(J)
+    J = det(F)
+    eye = identity_like(J, F.shape[-1])
     return G * (b - eye) + (lam * jnp.log(J))[..., None, None] * eye
 
 
@@ -35,6 +38,9 @@ class NeoHookean(Material):
         G, lam, _ = lame_constants(params.E, params.nu)
         tau = kirchhoff_stress(F, G, lam)
         return tau, history, jnp.zeros(F.shape[:-2], tau.dtype)
+
+    def plane_strain_stress(self, params, F: Tensors, dF: Tensors, history):
+        return self.stress(params, F, dF, history)  # kirchhoff_stress of a 2×2 F is the in-plane block
 
     def validate(self, params) -> None:
         validate(params)
