@@ -87,23 +87,33 @@ def value_and_gradient(N, dN, nbr, nodal_vector):
 
 
 def point_sums(N, dN, nbr, *, values_and_gradients=(), gradients=(), divergences=()):
-    """Several nodal fields at the points in one pass over the table (per-component gathers, one variadic
-    reduce): ([(Σ N v (P, d), Σ v ⊗ ∇N (P, d, d)) for v in values_and_gradients], [Σ f ∇N (P, d) for the
-    scalars f in gradients], [Σ v · ∇N (P,) for v in divergences]). ``N`` is read only for the values.
+    """Several nodal fields at the points in one pass over the table (one gather of packed nodal rows,
+    one variadic reduce): ([(Σ N v (P, d), Σ v ⊗ ∇N (P, d, d)) for v in values_and_gradients], [Σ f ∇N
+    (P, d) for the scalars f in gradients], [Σ v · ∇N (P,) for v in divergences]). ``N`` is read only for
+    the values.
 
     The pressure rate's ∇pw and two or three divergences in one pass, not four einsums: 0.99 → 0.86 µs per
     point-step with re-mapping, 0.39 → 0.35 without at 6,400 points; the leapfrog's transport of Δu in the
-    same pass, one pass fewer (0.217 → 0.203 without re-mapping, A/B)."""
+    same pass, one pass fewer (0.217 → 0.203 without re-mapping, A/B). The nodal fields are stacked before
+    the gather, as in ``node_sums``: gathered one by one, their producers (v_{k+1/2} = v + dt a, Δu, the
+    projection's field) were fused into the gather and recomputed in every slot; stacked, the leapfrog's
+    pass took 275 µs per step instead of 360 (no re-map 0.187 → 0.168, re-map 0.90 → 0.85, A/B)."""
     d = dN.shape[-1]
+    cols = ([v[:, i] for v in values_and_gradients for i in range(d)] + list(gradients)
+            + [v[:, i] for v in divergences for i in range(d)])
+    if not cols:
+        return [], [], []
+    packed = gather(jnp.stack(cols, axis=-1), nbr)  # (P, K, C)
+    col = iter(packed[..., i] for i in range(len(cols)))
     terms = []
-    for v in values_and_gradients:
-        g = [gather(v[:, i], nbr) for i in range(d)]
+    for _ in values_and_gradients:
+        g = [next(col) for _ in range(d)]
         terms += [N * gi for gi in g] + [gi * dN[..., j] for gi in g for j in range(d)]
-    for f in gradients:
-        g = gather(f, nbr)
+    for _ in gradients:
+        g = next(col)
         terms += [dN[..., i] * g for i in range(d)]
-    terms += [sum(dN[..., i] * gather(v[:, i], nbr) for i in range(d)) for v in divergences]
-    out = iter(row_sums(*terms)) if terms else iter(())
+    terms += [sum(dN[..., i] * next(col) for i in range(d)) for _ in divergences]
+    out = iter(row_sums(*terms))
 
     def take(n):
         return [next(out) for _ in range(n)]
