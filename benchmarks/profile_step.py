@@ -5,9 +5,10 @@
 The scaling block (``benchmarks.scaling.block``, side² points) runs ``steps`` leapfrog steps in one
 compiled chunk under ``jax.profiler``; every fused kernel in the trace is mapped to its HLO instruction,
 whose op name carries the ``jax.named_scope`` of the step function that produced it (``transport``: the
-predictor–corrector's; the leapfrog transports Δu inside ``pressure_rate``'s pass,
-``remap/search``, ``remap/lme``, ``remap/consistency``, ``lumped``, ``stress``, ``acceleration``,
-``pressure_rate``; "other" is the integrator's own work). Reported: µs of CPU time per step and per
+predictor–corrector's; the leapfrog transports the points with v_{k+1/2} from ``pressure_rate``'s pass),
+``remap/search``, ``remap/lme``, ``remap/consistency``, ``lumped`` (a scene that never re-maps lumps in
+``acceleration``'s pass), ``stress``, ``acceleration``, ``pressure_rate``; "other" is the integrator's
+own work). Reported: µs of CPU time per step and per
 point for each scope, and its largest kernels. CPU time exceeds wall time where XLA runs kernels on
 both cores. JSON in benchmarks/results/profile_{mode}.json.
 """

@@ -64,10 +64,13 @@ class Leapfrog(eqx.Module):
         du, v_fixed = _constrain(model, params, s, dt * (s.v + dt * s.a), t1, dt)
         v_half = _fix(model, s.v + dt * s.a) if v_fixed is None else jnp.where(
             jnp.asarray(model.scene.fixed), v_fixed, s.v + dt * s.a)
-        # the pressure rate's pass over the table also transports Δu: both read the shape functions of s
-        rate, transported = pressure_rate(model, params, s, v_half, s.a, s.pw, s.a_pw, transport=du)
+        # The pressure rate's pass over the table also gives v_{k+1/2} and its gradient at the points, on
+        # the shape functions of s: dt times them transports the points, for Δu = dt v_{k+1/2} (exactly
+        # where nothing is prescribed, as v and ü are zero on fixed components; to round-off where the
+        # components are prescribed, v = Δu/dt).
+        rate, (v_p, L) = pressure_rate(model, params, s, v_half, s.a, s.pw, s.a_pw, velocity_at_points=True)
         pw1 = s.pw + dt * rate
-        g = move(model, params, s, du, transported, lump=False)
+        g = move(model, params, s, du, (dt * v_p, dt * L), lump=False)
         g, a1, a1_pw = lump_and_accelerate(model, params, g, pw1, t1)
         return eqx.tree_at(
             lambda t: (t.t, t.step, t.v, t.a, t.a_pw, t.pw, t.pw_rate), g, (t1, s.step + 1, v_half, a1, a1_pw, pw1, rate)

@@ -358,11 +358,13 @@ def _wide_gradient(model: Model, s: State, pw, a_pw):
 
 
 @jax.named_scope("pressure_rate")
-def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw, transport=None):
+def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw, velocity_at_points=False):
     """Step 8 (Eq. 32): dpw/dt at nodes from the weak mass balance, stabilized; zero on drained nodes.
 
-    With ``transport`` (a nodal Δu), returns (dpw/dt, (Σ N Δu, Σ Δu ⊗ ∇N)): ``move``'s transport on the
-    same shape functions, from the same pass over the table (one pass fewer per leapfrog step).
+    With ``velocity_at_points``, returns (dpw/dt, (Σ N v, Σ v ⊗ ∇N)): the velocity and its gradient at the
+    points, from the same pass over the table, with div v the gradient's trace. The leapfrog's Δu is
+    dt v_{k+1/2}, so dt times these is ``move``'s transport: one pass fewer per step, and two nodal columns
+    fewer in this one than gathering Δu apart (no re-map 0.168 → 0.16 µs per point-step, A/B).
 
     S_a ṗ_a = Σ_P V_P [-N_a div v + N_a c_ü div ü + ∇N_a · q], with the storage S_a = Σ_P N_a V_P/Q_P
     (Q = Kw/n, Eq. 7), c_ü = κρw (+ the stabilization's αρ term) and the flux
@@ -372,10 +374,14 @@ def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw, transp
     sc = model.scene
     stab = model.stabilization
     nn, d = s.x.shape
-    fields = (v, a) + ((_wide_gradient(model, s, pw, a_pw),) if stab.uses_alpha and stab.projection else ())
-    moved, (grad_pw,), (div_v, div_a, *div_wide) = upw.point_sums(  # one pass over the table
-        s.N, s.dN, s.nbr, values_and_gradients=() if transport is None else (transport,), gradients=(pw,),
-        divergences=fields)
+    wide = (_wide_gradient(model, s, pw, a_pw),) if stab.uses_alpha and stab.projection else ()
+    if velocity_at_points:
+        (velocity,), (grad_pw,), (div_a, *div_wide) = upw.point_sums(  # one pass over the table
+            s.N, s.dN, s.nbr, values_and_gradients=(v,), gradients=(pw,), divergences=(a,) + wide)
+        div_v = sum(velocity[1][:, i, i] for i in range(d))  # (jnp.trace: a YNNPACK reduce, 180 µs)
+    else:
+        _, (grad_pw,), (div_v, div_a, *div_wide) = upw.point_sums(
+            s.N, s.dN, s.nbr, gradients=(pw,), divergences=(v, a) + wide)
     flux = -params.kappa * grad_pw
     if sc.gravity:
         flux = flux + params.kappa * params.rho_w * gravity_vector(params, d, pw.dtype)
@@ -399,4 +405,4 @@ def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw, transp
     else:
         rhs = upw.weak_source_and_flux(s.N, s.dN, s.nbr, s.volume, density, flux, nn)
     rate = jnp.where(jnp.asarray(sc.drained), 0.0, rhs / s.storage)
-    return rate if transport is None else (rate, moved[0])
+    return (rate, velocity) if velocity_at_points else rate
