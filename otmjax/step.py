@@ -364,7 +364,7 @@ def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw, veloci
     With ``velocity_at_points``, returns (dpw/dt, (Σ N v, Σ v ⊗ ∇N)): the velocity and its gradient at the
     points, from the same pass over the table, with div v the gradient's trace. The leapfrog's Δu is
     dt v_{k+1/2}, so dt times these is ``move``'s transport: one pass fewer per step, and two nodal columns
-    fewer in this one than gathering Δu apart (no re-map 0.168 → 0.16 µs per point-step, A/B).
+    fewer in this one than gathering Δu apart (no re-map 0.168 → 0.165 µs per point-step, A/B).
 
     S_a ṗ_a = Σ_P V_P [-N_a div v + N_a c_ü div ü + ∇N_a · q], with the storage S_a = Σ_P N_a V_P/Q_P
     (Q = Kw/n, Eq. 7), c_ü = κρw (+ the stabilization's αρ term) and the flux

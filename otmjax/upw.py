@@ -103,7 +103,7 @@ def point_sums(N, dN, nbr, *, values_and_gradients=(), gradients=(), divergences
             + [v[:, i] for v in divergences for i in range(d)])
     if not cols:
         return [], [], []
-    packed = gather(jnp.stack(cols, axis=-1), nbr)  # (P, K, C)
+    packed = gather(jnp.stack(cols, axis=0).T, nbr)  # (P, K, C); the stack along axis 0: see node_sums
     col = iter(packed[..., i] for i in range(len(cols)))
     terms = []
     for _ in values_and_gradients:
@@ -237,7 +237,10 @@ def node_sums(table: ByNode, values=(), divergences=(), gradients=()):
     # One gather of packed point rows. The stack also makes XLA write the point fields out first: gathered
     # one by one, their producers (the whole stress law, for the force) were fused into the gather and
     # recomputed for every slot (the force's reduce 520 µs per step, not 143, at 6,400 points).
-    packed = jnp.stack(cols, axis=-1)[table.points]  # (Nn, M, C)
+    # Stacked along axis 0 and transposed, not along the last axis: XLA CPU writes a last-axis stack of
+    # C columns element by element, choosing the operand for each (the pressure rate's 7 nodal columns:
+    # 96 µs per step at 6,400 points); blocks then a transpose are cheaper (no re-map 0.157 → 0.144, A/B).
+    packed = jnp.stack(cols, axis=0).T[table.points]  # (Nn, M, C)
     col = iter(packed[..., i] for i in range(len(cols)))
     terms = [table.N * next(col) for _ in values]
     terms += [sum(dN[..., j] * next(col) for j in range(d)) for _ in divergences]
