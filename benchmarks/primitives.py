@@ -5,11 +5,12 @@
 On the no-remap scaling block at 6,400 points (its own table, N and ∇N), each operator of ``otmjax.upw``
 that the leapfrog step calls is timed alone, in a loop whose carry feeds the input (so XLA cannot hoist
 it), median of 5 runs after a warm-up. A no-remap leapfrog step needs at least: one pass over the table for
-Δu's value and gradient, ∇pw and the divergences of v, ü, ü_p; pw at the points; and three sums into nodes,
-read by node (``upw.node_sums``: mass and storage, the forces, the pressure rate). Their sum is what the
-step pays before its pointwise work (stress, porosity, the integrator). The scatter-adds that a re-mapping
-scene uses for the same sums are timed too (count 0 in the no-remap sum), and the separate passes the
-step used before (count 0). JSON in benchmarks/results/primitives.json.
+v_{k+1/2}'s value and gradient (the transport is dt times them, div v their trace), ∇pw and the
+divergences of ü and the projection's field; pw at the points; and two sums into nodes, read by node
+(``upw.node_sums``: the pressure rate; the forces with the mass and storage). Their sum is what the step
+pays before its pointwise work (stress, porosity, the integrator). The scatter-adds that a re-mapping
+scene uses for the same sums are timed too (count 0 in the no-remap sum), and the separate passes and
+sums the step used before (count 0). JSON in benchmarks/results/primitives.json.
 """
 
 from __future__ import annotations
@@ -47,19 +48,26 @@ def main():
     table = s.by_node
     # (name, count in one no-remap leapfrog step, operator of a nodal array c and the point data)
     ops = {
-        "gather: one pass for Δu (value and gradient), ∇pw and three divergences": (
+        "gather: one pass for v (value and gradient), ∇pw and two divergences": (
             1, lambda c, N, dN, nbr, V, S, T: _total(upw.point_sums(
-                N, dN, nbr, values_and_gradients=(c,), gradients=(c[:, 0],), divergences=(c, 2.0 * c, c + 1.0)))),
+                N, dN, nbr, values_and_gradients=(c,), gradients=(c[:, 0],), divergences=(2.0 * c, c + 1.0)))),
         "gather: interpolation of a nodal scalar (pw at points)": (
             1, lambda c, N, dN, nbr, V, S, T: upw.interpolate(N, nbr, c[:, 0])),
-        "sum read by node: mass and storage (2 columns)": (
-            1, lambda c, N, dN, nbr, V, S, T: _total(upw.node_sums(T, values=(V * c[:P, 0], V * c[:P, 1])))),
-        "sum read by node: forces, σ' rows and pw (5 columns)": (
+        "sum read by node: forces with mass and storage (σ' rows, pw, ρV, Vn/Kw: 7 columns)": (
             1, lambda c, N, dN, nbr, V, S, T: _total(upw.node_sums(
-                T, divergences=(S[:, 0] * c[:P], S[:, 1] * c[:P]), gradients=(V * c[:P, 0],)))),
+                T, values=(V * c[:P, 0], V * c[:P, 1]), divergences=(S[:, 0] * c[:P], S[:, 1] * c[:P]),
+                gradients=(V * c[:P, 0],)))),
         "sum read by node: pressure rate, source and flux (3 columns)": (
             1, lambda c, N, dN, nbr, V, S, T: _total(upw.node_sums(T, values=(V * c[:P, 0],),
                                                                     divergences=(V[:, None] * c[:P],)))),
+        "sum read by node: mass and storage alone (2 columns)": (
+            0, lambda c, N, dN, nbr, V, S, T: _total(upw.node_sums(T, values=(V * c[:P, 0], V * c[:P, 1])))),
+        "sum read by node: forces alone, σ' rows and pw (5 columns)": (
+            0, lambda c, N, dN, nbr, V, S, T: _total(upw.node_sums(
+                T, divergences=(S[:, 0] * c[:P], S[:, 1] * c[:P]), gradients=(V * c[:P, 0],)))),
+        "gather: one pass for Δu (value and gradient), ∇pw and three divergences (session 5)": (
+            0, lambda c, N, dN, nbr, V, S, T: _total(upw.point_sums(
+                N, dN, nbr, values_and_gradients=(c,), gradients=(c[:, 0],), divergences=(c, 2.0 * c, c + 1.0)))),
         "scatter: weak source and flux, 1 component (pressure rate)": (
             0, lambda c, N, dN, nbr, V, S, T: upw.weak_source_and_flux(N, dN, nbr, V, c[:P, 0], c[:P], nn)),
         "scatter: lumped matrices, 2 components (mass, storage)": (

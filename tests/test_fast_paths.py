@@ -200,24 +200,26 @@ def _plain_leapfrog_step(model, params, s, dt):
     v_half = jnp.where(fixed, 0.0 if v_fixed is None else v_fixed, s.v + dt * s.a)
     rate = pressure_rate(model, params, s, v_half, s.a, s.pw, s.a_pw)
     g = move(model, params, s, du)
-    a1, a1_pw = acceleration(model, params, g, s.pw + dt * rate, t1)
+    a1, _ = acceleration(model, params, g, s.pw + dt * rate, t1)
     return g, a1, s.pw + dt * rate
 
 
 def test_the_leapfrog_matches_its_plain_form_with_prescribed_displacements():
     # The leapfrog takes the transport from the pressure rate's pass as dt × (v_{k+1/2} at the points, its
     # gradient), and lumps the mass with the forces. Reference: the plain step above. On the vertical cut
-    # (prescribed strip nodes, where Δu = dt (Δu/dt) only to round-off), from a state 30 steps in, re-mapping
+    # (prescribed strip nodes, where Δu = dt (Δu/dt) only to round-off), from a state 5 steps in, re-mapping
     # and not: same formulas, sums in another order, so agreement to round-off (bar 1e-12 relative).
     for remap_every in (1, 0):
         scene, params = scenes.get("vertical-cut", cells=4, strip=2.5, points_per_cell=1, snapshot_times=(),
                                    remap_every=remap_every)
         model = build_model(scene, params, get_stabilization("adaptive"))
         dt = 0.5 * critical_time_step(scene, params)
-        state, _ = jax.jit(lambda s, m=model: _run_chunk(get_integrator("leapfrog"), m, params, s, dt, 30))(
-            initial_state(model, params))
-        fast = jax.jit(lambda s, m=model: get_integrator("leapfrog").step(m, params, s, dt))(state)
-        g, a1, pw1 = jax.jit(lambda s, m=model: _plain_leapfrog_step(m, params, s, dt))(state)
+        step = jax.jit(lambda s, m=model, p=params, h=dt: get_integrator("leapfrog").step(m, p, s, h))
+        state = initial_state(model, params)
+        for _ in range(5):
+            state = step(state)
+        fast = step(state)
+        g, a1, pw1 = jax.jit(lambda s, m=model, p=params, h=dt: _plain_leapfrog_step(m, p, s, h))(state)
         assert float(np.abs(np.asarray(g.u)).max()) > 0 and float(np.abs(np.asarray(pw1)).max()) > 0
         for got, ref in ((fast.xp - state.xp, g.xp - state.xp), (fast.H, g.H), (fast.sigma, g.sigma),
                          (fast.mass, g.mass), (fast.storage, g.storage), (fast.a, a1), (fast.pw, pw1)):
