@@ -230,8 +230,8 @@ def move(model: Model, params: Params, s: State, du, transported=None, lump=True
     """Steps 2-6: move nodes and points by Δu, update ΔF, F, J, V, n, ρ, re-map, lump, and the stress.
 
     ``transported``: (Σ N Δu, Σ Δu ⊗ ∇N) on the shape functions of ``s`` when the caller has them already
-    (the leapfrog takes them from the pressure rate's pass over the table). ``lump=False`` leaves the mass
-    and storage of ``s`` for the caller to lump with the forces (``lump_and_accelerate``)."""
+    (the leapfrog: dt × v_{k+1/2} and its gradient, from the pressure rate's pass). ``lump=False`` leaves
+    the mass and storage of ``s`` for the caller to lump with the forces (``lump_and_accelerate``)."""
     sc = model.scene
     d = sc.dim
     x = s.x + du
