@@ -80,7 +80,7 @@ def gradient(dN, nbr, nodal_scalar):
 
 
 def value_and_gradient(N, dN, nbr, nodal_vector):
-    """(Σ_a N_a v_a (P, d), Σ_a v_a ⊗ ∇N_a (P, d, d)): per-component gathers and one variadic reduce.
+    """(Σ_a N_a v_a (P, d), Σ_a v_a ⊗ ∇N_a (P, d, d)): one pass of ``point_sums``.
 
     The second is the (velocity) gradient, whose trace is the divergence (B m in Eq. 10)."""
     return point_sums(N, dN, nbr, values_and_gradients=(nodal_vector,))[0][0]
@@ -93,8 +93,9 @@ def point_sums(N, dN, nbr, *, values_and_gradients=(), gradients=(), divergences
     the values.
 
     The pressure rate's ∇pw and two or three divergences in one pass, not four einsums: 0.99 → 0.86 µs per
-    point-step with re-mapping, 0.39 → 0.35 without at 6,400 points; the leapfrog's transport of Δu in the
-    same pass, one pass fewer (0.217 → 0.203 without re-mapping, A/B). The nodal fields are stacked before
+    point-step with re-mapping, 0.39 → 0.35 without at 6,400 points; the leapfrog's transport (v_{k+1/2}'s
+    value and gradient) in the same pass, one pass fewer (0.217 → 0.203 without re-mapping, A/B, when it
+    still gathered Δu). The nodal fields are stacked before
     the gather, as in ``node_sums``: gathered one by one, their producers (v_{k+1/2} = v + dt a, Δu, the
     projection's field) were fused into the gather and recomputed in every slot; stacked, the leapfrog's
     pass took 275 µs per step instead of 360 (no re-map 0.187 → 0.168, re-map 0.90 → 0.85, A/B)."""
