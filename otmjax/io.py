@@ -3,7 +3,9 @@ ParaView; the full ``State`` to HDF5 and back for restarts."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import hashlib
 import importlib
 import json
 import os
@@ -12,18 +14,65 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 import h5py
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from . import __version__
 
 
-def write_h5(path, result, *, params=None, scene=None) -> None:
+class OutputPathError(ValueError):
+    """An output path that cannot be written (missing or read-only folder, an existing file kept)."""
+
+
+def check_output(path, *, overwrite: bool = False, what: str = "output") -> Path:
+    """``path`` as a Path if a file can be written there, else ``OutputPathError`` naming it.
+
+    Checked before a run's first step so that nothing computed is lost on a bad path: the folder must
+    exist and be writable, the path must not be a folder, and an existing file is kept unless
+    ``overwrite``.
+    """
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        raise OutputPathError(f"{what} {str(path)!r} is a folder; name a file")
+    if not folder.is_dir():
+        raise OutputPathError(f"{what} {str(path)!r}: the folder {str(folder)!r} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise OutputPathError(f"{what} {str(path)!r}: the folder {str(folder)!r} is not writable")
+    if path.exists() and not overwrite:
+        raise OutputPathError(f"{what} {str(path)!r} exists; it is kept (pass --force, or overwrite=True, "
+                              "to replace it)")
+    return path
+
+
+@contextlib.contextmanager
+def atomic_path(path, *, overwrite: bool = False, what: str = "output"):
+    """A temporary path beside ``path`` that becomes ``path`` when the block ends without error: a crash
+    or Ctrl-C while writing never leaves a half-written file, nor destroys the one that was there."""
+    path = check_output(path, overwrite=overwrite, what=what)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial{path.suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_h5(path, result, *, params=None, scene=None, overwrite: bool = False) -> None:
     """Write ``result`` to ``path``: root attributes, /time, /probes/<name>/{pw,u}, /snapshots/<i>/.
 
     ``params`` and ``scene`` add the parameter values and the load description (kind, amplitude, t0).
-    A diverged run is written all the same, with the root attribute ``diverged_at`` (JSON) set.
+    A diverged or interrupted run is written all the same, with the root attribute ``diverged_at`` or
+    ``interrupted`` (JSON) and ``report`` set. An existing file is kept (``OutputPathError``) unless
+    ``overwrite``; the file appears whole or not at all.
     """
+    with atomic_path(path, overwrite=overwrite) as tmp:
+        _write_h5(tmp, result, params, scene)
+
+
+def _write_h5(path, result, params, scene) -> None:
     from .loads import describe
 
     info = result.info
@@ -39,9 +88,13 @@ def write_h5(path, result, *, params=None, scene=None) -> None:
             load = dict(describe(scene.load_history))
             load["amplitude"] = float(params.load) if params is not None else None
             f.attrs["load"] = json.dumps(load)
-        if info.get("diverged_at") is not None:
-            f.attrs["diverged_at"] = json.dumps(info["diverged_at"])
+        for key in ("diverged_at", "interrupted"):
+            if info.get(key) is not None:
+                f.attrs[key] = json.dumps(info[key])
+        if info.get("report"):
             f.attrs["report"] = info["report"]
+        if info.get("record_every", 1) != 1:
+            f.attrs["record_every"] = info["record_every"]
         f["time"] = np.asarray(result.times)
         for name, rec in result.probes.items():
             g = f.create_group(f"probes/{name}")
@@ -66,11 +119,26 @@ class H5Result:
     snapshots: list = field(default_factory=list)
 
 
+def _open(path, mode="r"):
+    """``h5py.File(path, mode)``, with a ValueError naming the path when it is missing or not HDF5."""
+    if not Path(path).is_file():
+        raise ValueError(f"{str(path)!r} does not exist (or is not a file)")
+    try:
+        return h5py.File(path, mode)
+    except OSError as err:
+        raise ValueError(f"{str(path)!r} is not a readable HDF5 file (truncated or corrupt?): {err}") from None
+
+
 def read_h5(path) -> H5Result:
     """Read a file written by ``write_h5``."""
-    with h5py.File(path, "r") as f:
+    with _open(path) as f:
+        if f.attrs.get("kind") == "otmjax-state":
+            raise ValueError(f"{str(path)!r} is an otmjax state file (save_state), not a run's records "
+                             "(write_h5 / otmjax run --out); load it with otmjax.io.load_state")
+        if "time" not in f:
+            raise ValueError(f"{str(path)!r} has no /time dataset: it is not a file written by otmjax.io.write_h5")
         attrs = {k: (v.item() if hasattr(v, "item") else v) for k, v in f.attrs.items()}
-        for key in ("params", "load", "diverged_at"):
+        for key in ("params", "load", "diverged_at", "interrupted"):
             if key in attrs:
                 attrs[key] = json.loads(attrs[key])
         probes = {name: {k: g[k][()] for k in g} for name, g in f.get("probes", {}).items()}
@@ -85,18 +153,22 @@ def read_h5(path) -> H5Result:
         return H5Result(attrs, f["time"][()], probes, snaps)
 
 
-def write_xdmf(h5_path, xdmf_path=None) -> Path:
+def write_xdmf(h5_path, xdmf_path=None, *, overwrite: bool = False) -> Path:
     """Write an XDMF 3 file (default: ``h5_path`` with suffix .xdmf) that lets ParaView open the snapshots
     of a ``write_h5`` file: two temporal collections, ``points`` and ``nodes``, each a Polyvertex grid per
     snapshot with every dataset of /snapshots/<i>/<points|nodes>/ but ``x`` as an attribute (1 column:
     Scalar, d columns: Vector). 2-D positions use geometry type XY (ParaView sets z = 0). The vertex ids
-    0..n-1 are added to the HDF5 file as /xdmf/polyvertex_<n> (readers differ on implied connectivity)."""
+    0..n-1 are added to the HDF5 file as /xdmf/polyvertex_<n> (readers differ on implied connectivity).
+    An existing XDMF file is kept (``OutputPathError``) unless ``overwrite``."""
     h5_path = Path(h5_path)
     xdmf_path = h5_path.with_suffix(".xdmf") if xdmf_path is None else Path(xdmf_path)
+    check_output(xdmf_path, overwrite=overwrite, what="XDMF file")
     ref = os.path.relpath(h5_path.resolve(), xdmf_path.resolve().parent)
     root = ET.Element("Xdmf", Version="3.0")
     domain = ET.SubElement(root, "Domain")
-    with h5py.File(h5_path, "a") as f:
+    with _open(h5_path, "r+") as f:  # r+: a missing file is an error, never created empty
+        if "snapshots" not in f:
+            raise ValueError(f"{str(h5_path)!r} has no /snapshots: it is not a run written by otmjax.io.write_h5")
         snaps = sorted(f.get("snapshots", {}), key=int)
         for where in ("points", "nodes"):
             series = ET.SubElement(domain, "Grid", Name=where, GridType="Collection",
@@ -131,18 +203,48 @@ def _data_item(parent, dataset, h5_ref):
     item.text = f"{h5_ref}:{dataset.name}"
 
 
-def save_state(path, state, *, scene_name: str, params=None, info=None) -> None:
+def scene_fingerprint(scene) -> str:
+    """A short hash of everything that defines ``scene``: its arrays, its static fields (material law,
+    load history, probes, cadences) but t_end and snapshot_times. Two scenes with the same fingerprint
+    pose the same problem."""
+    digest = hashlib.sha256()
+    for fld in dataclasses.fields(scene):
+        if fld.name in ("t_end", "snapshot_times"):  # when a run ends and what it saves: not the problem
+            continue
+        value = getattr(scene, fld.name)
+        digest.update(fld.name.encode())
+        if isinstance(value, np.ndarray):
+            digest.update(str((value.dtype.str, value.shape)).encode())
+            digest.update(np.ascontiguousarray(value).tobytes())
+        else:
+            digest.update(repr(value).encode())
+    return digest.hexdigest()[:16]
+
+
+def save_state(path, state, *, scene_name: str | None = None, params=None, info=None, scene=None,
+               dt=None, overwrite: bool = False) -> None:
     """Write every leaf of ``state`` (a ``State``, material history included) to ``path`` for a restart.
 
     Layout: /state/<field> datasets; pytree nodes (the history module, tuples) are groups with a ``type``
-    attribute. Root attributes: ``kind = "otmjax-state"``, ``scene``, ``version``, ``t``, ``step`` and, when
-    given, ``params`` and ``info`` (JSON)."""
-    with h5py.File(path, "w") as f:
+    attribute. Root attributes: ``kind = "otmjax-state"``, ``scene``, ``version``, ``t``, ``step``,
+    ``dtype`` and, when given, ``params`` and ``info`` (JSON), ``fingerprint`` (of ``scene``) and ``dt``
+    (default ``info["dt"]``): ``load_checkpoint`` checks the first three and restores dt on resume.
+    An existing file is kept (``OutputPathError``) unless ``overwrite``.
+    """
+    if scene_name is None and scene is None:
+        raise ValueError("save_state needs scene= (or scene_name=) to record which scene the state belongs to")
+    dt = dt if dt is not None else (info or {}).get("dt")
+    with atomic_path(path, overwrite=overwrite, what="state file") as tmp, h5py.File(tmp, "w") as f:
         f.attrs["kind"] = "otmjax-state"
-        f.attrs["scene"] = scene_name
+        f.attrs["scene"] = scene_name if scene_name is not None else scene.name
         f.attrs["version"] = __version__
         f.attrs["t"] = float(state.t)
         f.attrs["step"] = int(state.step)
+        f.attrs["dtype"] = np.dtype(state.x.dtype).name
+        if scene is not None:
+            f.attrs["fingerprint"] = scene_fingerprint(scene)
+        if dt is not None:
+            f.attrs["dt"] = float(dt)
         if params is not None:
             f.attrs["params"] = json.dumps(params.as_dict())
         if info is not None:
@@ -152,10 +254,64 @@ def save_state(path, state, *, scene_name: str, params=None, info=None) -> None:
 
 def load_state(path):
     """The ``State`` written by ``save_state``, leaves as JAX arrays of their saved dtypes."""
-    with h5py.File(path, "r") as f:
+    return load_checkpoint(path).state
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """A saved ``State`` with what it was computed with; ``simulate(initial_state=checkpoint)`` checks that
+    the scene, params and dtype match (``check``) and restores dt."""
+
+    path: str
+    state: object
+    scene: str
+    fingerprint: str | None
+    params: dict | None
+    dtype: str
+    dt: float | None
+
+    def check(self, scene, params, dtype, *, allow_changes=False) -> None:
+        """ValueError listing every difference between this checkpoint and (scene, params, dtype), unless
+        ``allow_changes`` is True or names them (``"scene"``, ``"dtype"``, Params field names)."""
+        allowed = set() if not allow_changes else ({"*"} if allow_changes is True else set(allow_changes))
+        diffs = []
+        fp = scene_fingerprint(scene)
+        other = self.scene != scene.name or (self.fingerprint is not None and self.fingerprint != fp)
+        if other and not allowed & {"*", "scene"}:
+            diffs.append(f"scene: {self.scene!r} (fingerprint {self.fingerprint}) in the file, {scene.name!r} "
+                         f"(fingerprint {fp}) now")
+        for name, saved in (self.params or {}).items():
+            try:
+                now = float(getattr(params, name))
+            except (TypeError, jax.errors.ConcretizationTypeError):  # traced: its value is not on the host
+                continue
+            # a float32 run holds its params in float32: equal when saved rounds to the same value
+            rtol = 4 * np.finfo(np.asarray(getattr(params, name)).dtype).eps
+            if not allowed & {"*", name} and not np.isclose(now, saved, rtol=rtol, atol=0.0, equal_nan=True):
+                diffs.append(f"{name}: {saved!r} in the file, {now!r} now")
+        if dtype is not None and np.dtype(dtype).name != self.dtype and not allowed & {"*", "dtype"}:
+            diffs.append(f"dtype: {self.dtype} in the file, {np.dtype(dtype).name} now")
+        if diffs:
+            raise ValueError(f"state file {self.path!r} does not match this run: " + "; ".join(diffs)
+                             + ". Pass allow_changes=True (or the names) to resume with deliberate changes")
+
+
+def load_checkpoint(path) -> Checkpoint:
+    """A ``Checkpoint`` from a file written by ``save_state`` (ValueError naming the path for anything else)."""
+    with _open(path) as f:
         if f.attrs.get("kind") != "otmjax-state":
             raise ValueError(f"{path} is not an otmjax state file (written by otmjax.io.save_state)")
-        return _read_tree(f["state"])
+        if "state" not in f:
+            raise ValueError(f"{str(path)!r} has no /state group: truncated or not written by save_state")
+        state = _read_tree(f["state"])
+        attrs = f.attrs
+        return Checkpoint(
+            path=str(path), state=state, scene=str(attrs["scene"]),
+            fingerprint=str(attrs["fingerprint"]) if "fingerprint" in attrs else None,
+            params=json.loads(attrs["params"]) if "params" in attrs else None,
+            dtype=str(attrs["dtype"]) if "dtype" in attrs else np.dtype(state.x.dtype).name,
+            dt=float(attrs["dt"]) if "dt" in attrs else None,
+        )
 
 
 def _write_tree(parent, name, value):

@@ -89,3 +89,64 @@ def test_xdmf_references_every_dataset_with_its_shape(tmp_path, run):
                     shape = tuple(int(n) for n in item.get("Dimensions").split())
                     assert f[path].shape == shape
                     assert int(item.get("Precision")) == f[path].dtype.itemsize
+
+
+# Files that are not what a reader expects: on the landed main each was a raw KeyError / OSError, or (XDMF)
+# created empty files.
+
+
+def test_readers_name_the_file_they_cannot_read(tmp_path, run):
+    from otmjax.io import read_h5
+
+    scene, params, res = run
+    state = tmp_path / "state.h5"
+    save_state(state, res.final, scene=scene, params=params, info=res.info)
+    with pytest.raises(ValueError, match="is an otmjax state file .*load_state"):
+        read_h5(state)
+    truncated = tmp_path / "truncated.h5"
+    truncated.write_bytes(state.read_bytes()[:2000])
+    with pytest.raises(ValueError, match="truncated.h5' is not a readable HDF5 file"):
+        load_state(truncated)
+    with pytest.raises(ValueError, match="missing.h5' does not exist"):
+        write_xdmf(tmp_path / "missing.h5")
+    assert not (tmp_path / "missing.h5").exists() and not (tmp_path / "missing.xdmf").exists()
+
+
+def test_writers_keep_an_existing_file_and_never_leave_half_a_file(tmp_path, run, monkeypatch):
+    from otmjax import io
+
+    scene, params, res = run
+    path = tmp_path / "run.h5"
+    path.write_text("precious")
+    with pytest.raises(io.OutputPathError, match="run.h5' exists; it is kept"):
+        write_h5(path, res, params=params, scene=scene)
+    with pytest.raises(io.OutputPathError, match="exists; it is kept"):
+        save_state(path, res.final, scene=scene)
+    assert path.read_text() == "precious"
+
+    def interrupted(*args):
+        raise KeyboardInterrupt  # Ctrl-C while the file is being written
+
+    monkeypatch.setattr(io, "_write_h5", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        write_h5(path, res, params=params, scene=scene, overwrite=True)
+    assert path.read_text() == "precious" and sorted(p.name for p in tmp_path.iterdir()) == ["run.h5"]
+
+
+def test_a_checkpoint_refuses_another_scene_params_or_dtype_and_restores_dt(tmp_path, run):
+    from otmjax.io import load_checkpoint
+
+    scene, params, res = run
+    path = tmp_path / "state.h5"
+    save_state(path, res.final, scene=scene, params=params, info=res.info)
+    ckpt = load_checkpoint(path)
+    assert ckpt.dt == res.info["dt"] and ckpt.dtype == "float64" and ckpt.scene == scene.name
+    ckpt.check(scene, params, np.float64)  # the same run: no complaint
+    with pytest.raises(ValueError, match=r"k: 1e-05 in the file, 2e-05 now"):
+        ckpt.check(scene, params.replace(k=2e-5), None)
+    ckpt.check(scene, params.replace(k=2e-5), None, allow_changes=("k",))  # deliberate
+    other = scenes.column(params, height=2.0, spacing=0.25, name="t", load_history=Step(), width=0.5)
+    with pytest.raises(ValueError, match="scene: 't' .* in the file"):
+        ckpt.check(other, params, None)
+    with pytest.raises(ValueError, match="dtype: float64 in the file, float32 now"):
+        ckpt.check(scene, params, np.float32)
