@@ -7,12 +7,34 @@ import ast
 import sys
 
 
+def _scene_lines() -> str:
+    from .scenes import describe, names
+
+    return "scenes:\n" + "\n".join(f"  {name:15s} {describe(name)}" for name in names())
+
+
+class _Help(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Defaults shown after each option that has one; the scene list kept as written."""
+
+    def _get_help_string(self, action):
+        if action.default in (None, False, []):
+            return action.help
+        return super()._get_help_string(action)
+
+
 def _parser():
-    p = argparse.ArgumentParser(prog="otmjax", description="Explicit stabilized u-pw OTM solver for saturated soils")
+    from . import __version__
+
+    fmt = _Help
+    p = argparse.ArgumentParser(prog="otmjax", description="Explicit stabilized u-pw OTM solver for saturated soils",
+                                epilog=_scene_lines(), formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"otmjax {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="run a scene")
-    r.add_argument("scene", help="scene name (consolidation, terzaghi, ...)")
-    r.add_argument("--t-end", type=float, default=None, help="simulated time [s] (default: the scene's)")
+    sub.add_parser("scenes", help="list the built-in scenes with a line each")
+    r = sub.add_parser("run", help="run a scene", formatter_class=fmt, epilog=_scene_lines())
+    r.add_argument("scene", help="scene name (see below)")
+    r.add_argument("--t-end", type=float, default=None, help="simulated time [s] (default: the scene's; absolute "
+                   "when resuming)")
     r.add_argument("--integrator", default="leapfrog", help="leapfrog | predictor-corrector")
     r.add_argument("--stabilization", default="adaptive", help="adaptive | projection | stable-pairing | dme | none")
     r.add_argument("--unstabilized", action="store_true", help="stabilization none with the default integrator")
@@ -26,14 +48,49 @@ def _parser():
     r.add_argument("--xdmf", action="store_true", help="also write an XDMF file next to --out, for ParaView")
     r.add_argument("--plot", default=None,
                    help="draw pw along depth (columns) or the pw (and εᵖ) field with the probe histories to this PNG")
+    r.add_argument("--save-state", default=None, metavar="FILE.h5",
+                   help="write the final state here, to go on later with --resume")
+    r.add_argument("--resume", default=None, metavar="FILE.h5",
+                   help="go on from a state written by --save-state (its scene, params and dtype must match)")
+    r.add_argument("--force", action="store_true", help="overwrite existing output files")
+    r.add_argument("--record-every", type=int, default=None,
+                   help="record the probes every N steps (default: every step, or fewer to keep 10^5 records)")
+    r.add_argument("--warn-steps", type=float, default=1e7, help="warn before a run of more steps than this")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_calibrate_parser(sub)
     return p
 
 
+MAX_RECORDS = 100_000  # the CLI's default cap on recorded steps: ~15 MB for six probes in float64
+
+
+def _outputs(args):
+    """Check every output path before the first step (OutputPathError names the path)."""
+    from pathlib import Path
+
+    from .io import check_output
+
+    for path, what in ((args.out, "--out"), (args.plot, "--plot"), (args.save_state, "--save-state")):
+        if path:
+            check_output(path, overwrite=args.force, what=what)
+    if args.xdmf:
+        check_output(Path(args.out).with_suffix(".xdmf"), overwrite=args.force, what="--xdmf")
+
+
 def main(argv=None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # a second Ctrl-C (the first stops a run and keeps its results)
+        print("\notmjax: aborted", file=sys.stderr)
+        return 130
+
+
+def _main(argv=None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
+    if args.command == "scenes":
+        print(_scene_lines())
+        return 0
     if args.command == "calibrate":
         return _calibrate(args)
     if args.xdmf and not args.out:
@@ -41,33 +98,61 @@ def main(argv=None) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", args.dtype == "float64")
-    import numpy as np
 
     from . import scenes, simulate
-    from .io import write_h5, write_xdmf
-    from .plotting import plot_overview, plot_profile
+    from .io import load_checkpoint
 
     overrides = {} if args.tau0 is None else {"tau0": args.tau0}
     try:
         overrides.update(_assignment(text) for text in args.set)
         scene, params = scenes.get(args.scene, **overrides)
-    except (ValueError, TypeError) as err:  # TypeError: an option the scene builder does not take
-        print(f"otmjax: error: {err}", file=sys.stderr)
-        return 2
-    try:
+        _outputs(args)
+        start = load_checkpoint(args.resume) if args.resume else None
         stab = "none" if args.unstabilized else args.stabilization
+        if args.record_every is None:
+            t_end = scene.t_end if args.t_end is None else args.t_end
+            record_every = _record_every(scene, params, args, t_end - (0.0 if start is None else start.state.t))
+        else:
+            record_every = args.record_every
         res = simulate(scene, params, t_end=args.t_end, dt=args.dt, dt_factor=args.dt_factor,
-                       integrator=args.integrator, stabilization=stab, progress=not args.quiet)
+                       integrator=args.integrator, stabilization=stab, progress=not args.quiet,
+                       dtype=args.dtype, initial_state=start, record_every=record_every,
+                       warn_steps=int(args.warn_steps))
     except ValueError as err:
         print(f"otmjax: error: {err}", file=sys.stderr)
         return 2
+    _summary(scene, params, stab, res)
+    _write_outputs(args, scene, params, res)
+    if res.info["interrupted"] is not None:
+        return 130
+    return 1 if res.info["diverged_at"] is not None else 0
+
+
+def _record_every(scene, params, args, duration) -> int:
+    """The cadence that keeps at most ``MAX_RECORDS`` records (1 for runs shorter than that)."""
+    import math
+
+    from .timestep import critical_time_step
+
+    dt = args.dt or args.dt_factor * critical_time_step(scene, params)
+    if not (duration > 0 and math.isfinite(duration) and dt > 0):
+        return 1  # simulate says what is wrong with them
+    return max(1, math.ceil(duration / dt / MAX_RECORDS))
+
+
+def _summary(scene, params, stab, res) -> None:
+    """What the run did, in a few lines; a diverged or interrupted run's report once, on stderr."""
+    import numpy as np
+
     info = res.info
+    status = ("diverged" if info["diverged_at"] is not None
+              else "interrupted" if info["interrupted"] is not None else "completed")
     print(f"{scene.name}: {info['steps_run']}/{info['n_steps']} steps of dt = {info['dt']:.4g} s in "
-          f"{info['wall_time_s']:.2f} s ({info['integrator']}, {info['stabilization']})")
+          f"{info['wall_time_s']:.2f} s ({info['integrator']}, {info['stabilization']}): {status}")
     last = res.snapshots[-1] if res.snapshots else None
     if last is not None:
-        pw = last["nodes_pw"]
-        print(f"t = {last['t']:.4g} s: pw max {np.max(pw):.4g} Pa, min {np.min(pw):.4g} Pa")
+        pw = last["points_pw"]
+        print(f"t = {last['t']:.4g} s: pw at the points max {np.max(pw):.4g} Pa, min {np.min(pw):.4g} Pa")
     for name, rec in res.probes.items():
         print(f"  probe {name}: pw = {float(rec['pw'][-1]):.6g} Pa")
     if scene.prescribed is not None:
@@ -76,22 +161,32 @@ def main(argv=None) -> int:
 
         force = np.asarray(reaction_force(build_model(scene, params, get_stabilization(stab)), params, res.final))
         print(f"  reaction on the prescribed nodes at t = {float(res.final.t):.4g} s: {force.tolist()} N/m")
-    if info["diverged_at"] is not None:
-        print(f"DIVERGED at step {info['diverged_at']['step']} (t = {info['diverged_at']['t']:.4g} s): "
-              f"{info['report']}", file=sys.stderr)
+    if info["report"]:
+        print(f"otmjax: the run {info['report']}", file=sys.stderr)
+
+
+def _write_outputs(args, scene, params, res) -> None:
+    """Every requested file, each written whole (a temporary file renamed) or not at all."""
+    from . import scenes
+    from .io import atomic_path, save_state, write_h5, write_xdmf
+    from .plotting import plot_overview, plot_profile
+
     if args.out:
-        write_h5(args.out, res, params=params, scene=scene)
+        write_h5(args.out, res, params=params, scene=scene, overwrite=args.force)
         print(f"wrote {args.out}")
         if args.xdmf:
-            print(f"wrote {write_xdmf(args.out)}")
-    if args.plot and last is not None:
-        if scene.name in ("consolidation", "terzaghi") or scene.name.startswith("column"):
-            ref = lambda z, t: scenes.terzaghi_reference(scene, params, z, t)
-            plot_profile(args.plot, scene, params, res, reference=ref)
-        else:
-            plot_overview(args.plot, scene, res)
+            print(f"wrote {write_xdmf(args.out, overwrite=args.force)}")
+    if args.save_state:
+        save_state(args.save_state, res.final, scene=scene, params=params, info=res.info, overwrite=args.force)
+        print(f"wrote {args.save_state} (go on with --resume {args.save_state} --t-end T)")
+    if args.plot and res.snapshots:
+        with atomic_path(args.plot, overwrite=args.force, what="--plot") as tmp:
+            if scene.name in ("consolidation", "terzaghi") or scene.name.startswith("column"):
+                ref = lambda z, t: scenes.terzaghi_reference(scene, params, z, t)
+                plot_profile(tmp, scene, params, res, reference=ref)
+            else:
+                plot_overview(tmp, scene, res)
         print(f"wrote {args.plot}")
-    return 1 if info["diverged_at"] is not None else 0
 
 
 def _assignment(text: str):
@@ -100,7 +195,7 @@ def _assignment(text: str):
     if not sep or not name:
         raise ValueError(f"--set {text!r}: expected NAME=VALUE")
     try:
-        return name, ast.literal_eval(value)
+        return name, float(value) if value.strip().lower() in ("nan", "inf", "-inf", "+inf") else ast.literal_eval(value)
     except (ValueError, SyntaxError):
         return name, value
 
@@ -142,6 +237,10 @@ def _calibrate(args) -> int:
         fit = tuple(name.strip() for name in args.fit.split(",") if name.strip())
         bounds = dict(_bound(text) for text in args.bounds)
         recorded = read_h5(args.data)
+        if recorded.attrs.get("scene", scene.name) != scene.name:
+            raise ValueError(f"{args.data} was recorded on scene {recorded.attrs['scene']!r}, not {scene.name!r}: "
+                             f"calibrate against the scene it was recorded on (otmjax calibrate "
+                             f"{recorded.attrs['scene']} --data {args.data})")
         names = args.probes.split(",") if args.probes else list(recorded.probes)
         missing = sorted(set(names) - set(recorded.probes))
         if missing:

@@ -30,7 +30,8 @@ _RANGES = {
     "hardening": (-math.inf, math.inf, False, False, "linear hardening modulus H [Pa]"),
     "gamma_lme": (0.0, math.inf, False, False, "LME locality gamma = beta h^2 [-]"),
     "load": (-math.inf, math.inf, False, False, "load amplitude [Pa] (or [m] for imposed displacement)"),
-    "g": (0.0, math.inf, True, False, "gravity acceleration [m/s^2] (also defines kappa = k/(rho_w g))"),
+    "g": (0.0, math.inf, False, False, ("gravity acceleration [m/s^2] (it defines kappa = k/(rho_w g), so > 0 "
+                                        "even where a scene has no body force)")),
 }
 
 
@@ -47,7 +48,7 @@ class Params(eqx.Module):
     rho_w: Scalar = eqx.field(default=1000.0, converter=jnp.asarray)  # Table 1
     Kw: Scalar = eqx.field(default=2.2e10, converter=jnp.asarray)  # Table 1, read as 2.2e4 MPa (REFERENCE A.1)
     k: Scalar = eqx.field(default=1.0e-5, converter=jnp.asarray)  # Table 1, hydraulic conductivity
-    tau0: Scalar = eqx.field(default=0.5, converter=jnp.asarray)  # not in the paper; see benchmarks/tau0_sweep.py
+    tau0: Scalar = eqx.field(default=0.5, converter=jnp.asarray)  # not in the paper; see benchmarks/column_study.py tau0
     cohesion: Scalar = eqx.field(default=0.0, converter=jnp.asarray)
     phi: Scalar = eqx.field(default=20.0, converter=jnp.asarray)
     psi: Scalar = eqx.field(default=0.0, converter=jnp.asarray)

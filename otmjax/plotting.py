@@ -15,21 +15,52 @@ def depth_profile(scene, snapshot, field="nodes_pw"):
     return depth[order], np.asarray(snapshot[field])[on][order]
 
 
+def field_profile(scene, params, snapshot, depth=201):
+    """(depth, pw) of the pw *field* Σ N_a pw_a along the scene's vertical profile line (initial
+    configuration, as the probes read it) at ``depth`` [m] below the top (or that many even depths): the
+    values the solution has there, unlike the nodal LME coefficients (``depth_profile``), which LME does
+    not interpolate."""
+    from .stabilization import get
+    from .step import build_model, field_weights
+
+    x0 = scene.profile_x if scene.profile_x is not None else float(np.median(scene.nodes[:, 0]))
+    top, bottom = scene.nodes[:, 1].max(), scene.nodes[:, 1].min()
+    depth = np.linspace(0.0, top - bottom, depth) if np.ndim(depth) == 0 else np.asarray(depth, float)
+    n = len(depth)
+    model = build_model(scene, params, get("none"))
+    N, nbr = field_weights(scene, params, model.grid, np.stack([np.full(n, x0), top - depth], axis=1))
+    pw = np.einsum("qk,qk->q", np.asarray(N), np.asarray(snapshot["nodes_pw"])[np.asarray(nbr)])
+    return depth, pw
+
+
+def run_status(info) -> str:
+    """"" for a completed run, else ": diverged at t = … s" / ": interrupted at t = … s"."""
+    for key, word in (("diverged_at", "diverged"), ("interrupted", "interrupted")):
+        if info.get(key) is not None:
+            return f": {word} at t = {info[key]['t']:.4g} s"
+    return ""
+
+
 def plot_profile(path, scene, params, result, *, reference=None, title=None):
-    """pw along depth at the last snapshot, with ``reference(depth, t)`` (e.g. Terzaghi) if given."""
+    """The pw field along depth at the last snapshot (line), the nodal LME coefficients (faint markers,
+    labelled as such) and ``reference(depth, t)`` (e.g. Terzaghi) if given."""
     plt = _pyplot()
-    snap = result.snapshots[-1]
-    depth, pw = depth_profile(scene, snap)
+    snap = last_finite(result)
+    depth, pw = field_profile(scene, params, snap)
+    node_depth, coeff = depth_profile(scene, snap)
     fig, ax = plt.subplots(figsize=(4.5, 6))
-    ax.plot(pw, depth, "o-", ms=3, label=f"otmjax ({result.info['integrator']}, {result.info['stabilization']})")
+    ax.plot(pw, depth, "-", lw=1.6, label=f"otmjax pw field ({result.info['integrator']}, "
+            f"{result.info['stabilization']})")
+    ax.plot(coeff, node_depth, "o", ms=3, mfc="none", alpha=0.5, color="C0",
+            label="nodal LME coefficients (not point values)")
     if reference is not None:
         z = np.linspace(0.0, depth.max(), 400)
         ax.plot(reference(z, snap["t"]), z, "k--", lw=1, label="Terzaghi (analytic)")
     ax.invert_yaxis()
     ax.set_xlabel("pore pressure pw [Pa]")
     ax.set_ylabel("depth [m]")
-    ax.set_title(title or f"{scene.name}: t = {snap['t']:.4g} s")
-    ax.legend(fontsize=8)
+    ax.set_title(title or f"{scene.name}: t = {snap['t']:.4g} s{run_status(result.info)}")
+    ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -122,8 +153,7 @@ def plot_overview(path, scene, result, *, title=None):
     axes[-1].legend(fontsize=8)
     axes[-1].set_title("probes")
     info = result.info
-    fig.suptitle(title or f"{scene.name} ({info['integrator']}, {info['stabilization']})"
-                 + ("" if info["diverged_at"] is None else f": diverged at t = {info['diverged_at']['t']:.4g} s"))
+    fig.suptitle(title or f"{scene.name} ({info['integrator']}, {info['stabilization']}){run_status(info)}")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

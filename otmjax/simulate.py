@@ -16,8 +16,10 @@ from . import analytic
 from . import integrators as _integrators
 from . import neighbors as _neighbors
 from . import stabilization as _stabilization
+from .io import Checkpoint
 from .params import Params
 from .params import validate as _validate_params
+from .runcontrol import Interrupts, format_duration, warn_run_length
 from .scene import Scene
 from .state import State
 from .step import Model, build_model
@@ -273,7 +275,11 @@ def simulate(
     progress: bool = False,
     check_cfl: bool = True,
     dtype=None,
-    initial_state: State | None = None,
+    initial_state=None,
+    allow_changes=False,
+    record_every: int = 1,
+    warn_steps: int | None = 10**7,
+    catch_interrupts: bool = True,
 ) -> Result:
     """Run ``scene`` with ``params`` from rest (or ``initial_state``) to ``t_end`` (default ``scene.t_end``).
 
@@ -290,9 +296,17 @@ def simulate(
         progress: print steps/s and ETA to stderr between chunks.
         dtype: float dtype of the state (default: float64 when x64 is enabled); float64 with x64 off is
             refused.
-        initial_state: a ``State`` to resume from (``Result.final`` or ``io.load_state``): time and step
-            counter go on from it and ``t_end`` is the absolute end time. Pass the first run's
-            ``info["dt"]`` as ``dt`` for a continuation identical to an uninterrupted run.
+        initial_state: a ``State`` to resume from (``Result.final`` or ``io.load_state``), or an
+            ``io.Checkpoint`` (``io.load_checkpoint``): time and step counter go on from it and ``t_end`` is
+            the absolute end time. A checkpoint is checked against the scene, params and dtype (a
+            ValueError lists the differences unless ``allow_changes`` is True or names them) and restores
+            its dt; with a bare State pass the first run's ``info["dt"]`` as ``dt`` for a continuation
+            identical to an uninterrupted run.
+        record_every: record the probes every this many steps (and at the last step): the records'
+            memory is n_steps / record_every.
+        warn_steps: a ``LongRunWarning`` before the first step when the run has more steps (None: never).
+        catch_interrupts: Ctrl-C (SIGINT) or SIGTERM stops the run at the next chunk boundary and returns
+            what was computed, ``info["interrupted"]`` set; a second one aborts (main thread, host runs).
     Bad input (parameter ranges, the material law's own checks, dtype, dt above the CFL bound, neighbour
     capacity) raises ValueError (``NeighborCapacityError`` for the capacity) before the first step.
     Returns:
@@ -300,16 +314,34 @@ def simulate(
         overflow, LME non-convergence) stops at the first bad chunk, keeping what it recorded (and a
         snapshot of the bad state); ``info["diverged_at"]`` holds the step, time, failed check and where
         (node or point index, initial and current position), and ``info["report"]`` says it in a sentence.
+        The records (``times``, ``probes``, ``info["steps_run"]``) of a diverged or interrupted run end
+        where it stopped.
     """
     _check_inputs(scene, params, dtype)
+    with Interrupts(catch_interrupts and not _is_traced(params)) as stop:  # from here: set-up compiles too
+        return _simulate(scene, params, t_end, dt, dt_factor, integrator, stabilization, snapshot_times, chunk,
+                         adjoint, progress, check_cfl, dtype, initial_state, allow_changes, record_every,
+                         warn_steps, stop)
+
+
+def _simulate(scene, params, t_end, dt, dt_factor, integrator, stabilization, snapshot_times, chunk, adjoint,
+              progress, check_cfl, dtype, initial_state, allow_changes, record_every, warn_steps, stop):
     integ = _integrators.get(integrator)
     stab = _stabilization.get(stabilization)
     t_end = float(scene.t_end if t_end is None else t_end)
-    if not t_end > 0:
-        raise ValueError(f"t_end = {t_end!r} must be > 0 s")
+    if not (t_end > 0 and math.isfinite(t_end)):
+        raise ValueError(f"t_end = {t_end!r} must be > 0 s and finite")
+    if isinstance(record_every, bool) or not (isinstance(record_every, int) and record_every >= 1):
+        raise ValueError(f"record_every = {record_every!r} must be a whole number of steps >= 1")
+    if isinstance(initial_state, Checkpoint):
+        initial_state.check(scene, params, dtype, allow_changes=allow_changes)
+        if dt is None and initial_state.dt is not None:
+            dt = initial_state.dt  # the saved run's step: the continuation equals an uninterrupted run
+        initial_state = initial_state.state
     t0 = 0.0 if initial_state is None else float(initial_state.t)
     if not t_end > t0:
         raise ValueError(f"t_end = {t_end!r} s must be after the initial state's t = {t0!r} s")
+    adjoint = _adjoint(adjoint)
     traced = _is_traced(params)
     model = build_model(scene, params, stab)
     if initial_state is None:
@@ -326,8 +358,8 @@ def simulate(
         if not 0 < dt_factor:
             raise ValueError(f"dt_factor = {dt_factor!r} must be > 0")
         dt = dt_factor * min(dt_crit, dt_diff or math.inf)
-    if not dt > 0:
-        raise ValueError(f"dt = {dt!r} must be > 0 s")
+    if not (dt > 0 and math.isfinite(dt)):
+        raise ValueError(f"dt = {dt!r} must be a finite time step > 0 s")
     if check_cfl and dt_crit is not None and dt > dt_crit:
         raise ValueError(
             f"dt = {dt:.4g} s exceeds the CFL bound h/Vc = {dt_crit:.4g} s (Eq. 14, h = {scene.h_min:g} m); "
@@ -341,14 +373,13 @@ def simulate(
     n_steps = max(1, math.ceil((t_end - t0) / dt - 1e-9))
     if abs(n_steps * dt - (t_end - t0)) > 1e-9 * (t_end - t0):  # keep a dt that already fits: restarts match
         dt = (t_end - t0) / n_steps
-    if adjoint is None:
-        adjoint = Plain()
-    if isinstance(adjoint, str):
-        adjoint = {"plain": Plain(), "checkpointed": Checkpointed()}[adjoint]
     if isinstance(adjoint, Checkpointed):
         chunk = adjoint.chunk or max(1, int(math.sqrt(n_steps)))
     capacity = max(1, int(chunk))  # the host path's record buffers: one compilation whatever n_steps
     chunk = max(1, min(int(chunk), n_steps))
+    n_records = -(-n_steps // record_every)
+    warn_run_length(n_steps, n_records * (1 + len(scene.probes) * (1 + scene.dim)) * state.x.dtype.itemsize, dt,
+                    warn_steps)
 
     first_step = 0 if initial_state is None else int(initial_state.step)
     snaps_req = sorted(set(scene.snapshot_times if snapshot_times is None else snapshot_times) | {t_end})
@@ -363,46 +394,40 @@ def simulate(
     records, snapshots = [], []
     if 0 in snap_steps:
         snapshots.append(_snapshot(model, state))
-    step, report, diverged_at = 0, None, None
-    start = _time.perf_counter()
-    last_print = start
+    step, report, diverged_at, interrupted = 0, None, None, None
+    meter = _Progress(progress and not traced, n_steps, t0, dt)
     while step < n_steps:
         next_snap = min([s for s in snap_steps if s > step], default=n_steps)
         n = min(chunk, next_snap - step)
         chunk_start = state
         state, rec = runner(integ, model, params, state, dt, n)
-        records.append(rec)
-        step += n
         if not traced:
+            rec = jax.tree_util.tree_map(np.asarray, rec)  # host memory: the device buffers are freed
             failure = _check(model, params, state)
             if failure is not None:
-                step0 = first_step + step - n
-                diverged_at = _first_bad(rec, step0, _magnitude_limits(model, params)[0])
-                found = _replay(integ, model, params, chunk_start, dt, diverged_at["step"] - step0, capacity)
-                if found is not None:  # the first check that failed, on the state where it failed
-                    failure, k, bad, last_good = found
-                    diverged_at = {"step": step0 + k, "t": float(bad.t)}
-                    state = bad
-                diverged_at.update(check=failure.check, **failure.where)
-                report = (f"diverged at step {diverged_at['step']}, t = {diverged_at['t']:.6g} s: "
-                          f"{failure.check} check failed: {failure.message}")
-                hint = _stale_dt_hint(model, params, chunk_start if found is None else last_good, dt)
-                if hint:
-                    report += f". {hint}"
+                state, k, diverged_at, report = _diagnose(integ, model, params, chunk_start, state, rec,
+                                                          failure, first_step + step, dt, capacity)
+                records.append(_thin(jax.tree_util.tree_map(lambda r, k=k: r[:k], rec), step, record_every, step + k))
+                step += k
                 snapshots.append(_snapshot(model, state))
                 break
-            if step in snap_steps:
+        records.append(_thin(rec, step, record_every, n_steps))
+        step += n
+        if traced:  # snapshots, progress and interrupts are the host's
+            continue
+        if step in snap_steps:
+            snapshots.append(_snapshot(model, state))
+        meter.update(step)
+        if stop.signal is not None and step < n_steps:
+            interrupted = {"step": first_step + step, "t": float(state.t), "signal": stop.signal}
+            report = (f"interrupted by {stop.signal} at step {first_step + step}, t = {float(state.t):.6g} s "
+                      f"({step}/{n_steps} steps of this run): the records end there")
+            if step % record_every:  # the records end where the run stopped, off the cadence or not
+                records.append(jax.tree_util.tree_map(lambda r: r[-1:], rec))
+            if step not in snap_steps:
                 snapshots.append(_snapshot(model, state))
-            now = _time.perf_counter()
-            if progress and (now - last_print > 1.0 or step == n_steps):
-                rate = step / (now - start)
-                eta = (n_steps - step) / rate
-                print(f"\r  step {step}/{n_steps}  t = {t0 + step * dt:.4g} s  {rate:,.0f} steps/s  "
-                      f"ETA {eta:.0f} s", end="", file=sys.stderr, flush=True)
-                last_print = now
-    if progress and not traced:
-        print(file=sys.stderr)
-    wall = _time.perf_counter() - start
+            break
+    wall = meter.close()
 
     times = jnp.concatenate([r[0] for r in records])
     pw = jnp.concatenate([r[1] for r in records])
@@ -410,11 +435,80 @@ def simulate(
     probes = {name: {"pw": pw[:, i], "u": u[:, i]} for i, (name, _) in enumerate(scene.probes)}
     info = {
         "scene": scene.name, "dt": dt, "dt_crit": dt_crit, "dt_diffusion": dt_diff, "n_steps": n_steps, "steps_run": step,
-        "t_start": t0, "first_step": first_step,
+        "t_start": t0, "first_step": first_step, "record_every": record_every,
         "wall_time_s": wall, "integrator": integ.name, "stabilization": stab.name,
-        "diverged_at": diverged_at, "report": report,
+        "diverged_at": diverged_at, "interrupted": interrupted, "report": report,
     }
     return Result(times, probes, snapshots, state, info)
+
+
+def _adjoint(adjoint):
+    """``adjoint`` as a policy object (None: ``Plain()``; "plain" / "checkpointed" by name)."""
+    if adjoint is None:
+        return Plain()
+    if isinstance(adjoint, str):
+        names = {"plain": Plain, "checkpointed": Checkpointed}
+        if adjoint not in names:
+            raise ValueError(f"adjoint = {adjoint!r} is not an adjoint; valid names are {sorted(names)} "
+                             "(or pass Plain() / Checkpointed(chunk))")
+        return names[adjoint]()
+    if not isinstance(adjoint, (Plain, Checkpointed)):  # ValueError, as every bad input: the CLI reports it
+        raise ValueError(f"adjoint = {adjoint!r} is not an adjoint; pass Plain(), "  # noqa: TRY004
+                         "Checkpointed(chunk), 'plain' or 'checkpointed'")
+    return adjoint
+
+
+def _thin(rec, step, every, last):
+    """The records of steps step+1 .. step+len(rec) that fall on the cadence ``every`` (and the run's last
+    step ``last``, so a history always ends where the run did)."""
+    if every == 1:
+        return rec
+    count = rec[0].shape[0]
+    index = np.arange(step + 1, step + count + 1)
+    keep = np.nonzero((index % every == 0) | (index == last))[0]
+    return jax.tree_util.tree_map(lambda r: r[keep], rec)
+
+
+def _diagnose(integ, model, params, chunk_start, state, rec, failure, step0, dt, capacity):
+    """(state where it failed, records to keep of the chunk, diverged_at, report) for a chunk whose last
+    state failed ``failure``: the first bad record, then the replay finds the first failed check."""
+    diverged_at = _first_bad(rec, step0, _magnitude_limits(model, params)[0])
+    found = _replay(integ, model, params, chunk_start, dt, diverged_at["step"] - step0, capacity)
+    if found is not None:  # the first check that failed, on the state where it failed
+        failure, k, bad, last_good = found
+        diverged_at = {"step": step0 + k, "t": float(bad.t)}
+        state = bad
+    diverged_at.update(check=failure.check, **failure.where)
+    report = (f"diverged at step {diverged_at['step']}, t = {diverged_at['t']:.6g} s: "
+              f"{failure.check} check failed: {failure.message}")
+    hint = _stale_dt_hint(model, params, chunk_start if found is None else last_good, dt)
+    if hint:
+        report += f". {hint}"
+    if found is None:  # no single step failed its checks: keep the chunk up to the first bad record
+        k = diverged_at["step"] - step0
+    return state, k, diverged_at, report
+
+
+class _Progress:
+    """Steps, simulated time, steps/s and a human ETA on one stderr line, at most once a second."""
+
+    def __init__(self, enabled, n_steps, t0, dt):
+        self.enabled, self.n_steps, self.t0, self.dt = enabled, n_steps, t0, dt
+        self.start = self.last = _time.perf_counter()
+
+    def update(self, step):
+        now = _time.perf_counter()
+        if self.enabled and (now - self.last > 1.0 or step == self.n_steps):
+            rate = step / (now - self.start)
+            eta = format_duration((self.n_steps - step) / rate)
+            print(f"\r  step {step:,}/{self.n_steps:,}  t = {self.t0 + step * self.dt:.4g} s  {rate:,.0f} steps/s  "
+                  f"ETA {eta}   ", end="", file=sys.stderr, flush=True)
+            self.last = now
+
+    def close(self) -> float:
+        if self.enabled:
+            print(file=sys.stderr)
+        return _time.perf_counter() - self.start
 
 
 def _checkpointed_chunk(integrator, model, params, state, dt, n):

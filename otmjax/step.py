@@ -77,15 +77,19 @@ def build_model(scene: Scene, params: Params, stabilization: Stabilization) -> M
         listed = np.asarray(table.neighbors)[np.asarray(table.mask)]
         width = int(np.bincount(listed, minlength=scene.n_nodes).max())
     grid = CellGrid.build(scene.nodes, float(radius.max()), capacity=capacity)
-    if scene.probes:
-        pos = jnp.asarray(np.array([p for _, p in scene.probes], dtype=float))
-        h = _nearest_spacing(scene, np.asarray(pos))
-        probe_N, probe_nbr = _probe_weights(grid, pos, jnp.asarray(scene.nodes), h, params.gamma_lme,
-                                            scene.lme_tol0)
-    else:
-        probe_N = jnp.zeros((0, grid.capacity))
-        probe_nbr = jnp.zeros((0, grid.capacity), jnp.int32)
+    probe_N, probe_nbr = field_weights(scene, params, grid, [p for _, p in scene.probes])
     return Model(scene, stabilization, grid, radius, probe_N, probe_nbr, width)
+
+
+def field_weights(scene: Scene, params: Params, grid, positions):
+    """(N, neighbours) of the LME shape functions at ``positions`` (in the initial configuration), each
+    with the spacing h of its nearest material point: Σ_a N_a pw_a is the pw *field* there (LME does not
+    interpolate, so a nodal coefficient is not the field's value at its node)."""
+    if len(positions) == 0:
+        return jnp.zeros((0, grid.capacity)), jnp.zeros((0, grid.capacity), jnp.int32)
+    pos = np.asarray(positions, dtype=float).reshape(len(positions), scene.dim)
+    h = _nearest_spacing(scene, pos)
+    return _probe_weights(grid, jnp.asarray(pos), jnp.asarray(scene.nodes), h, params.gamma_lme, scene.lme_tol0)
 
 
 @eqx.filter_jit

@@ -1,5 +1,9 @@
 """The command line end to end on a tiny run: exit code, HDF5 and plot written."""
 
+import re
+
+import pytest
+
 from otmjax import cli
 from otmjax.io import read_h5
 
@@ -18,3 +22,77 @@ def test_unknown_scene_is_an_error_listing_the_valid_ones(capsys):
     assert cli.main(["run", "no-such-scene", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "no-such-scene" in err and "consolidation" in err
+
+
+# Output paths are checked before the first step: on the landed main each of these computed the whole run
+# and then died in h5py / PIL with a traceback, or overwrote the file silently.
+
+
+def _refused_before_running(monkeypatch):
+    def ran(*args, **kwargs):
+        raise AssertionError("the CLI started the run before checking its outputs")
+
+    monkeypatch.setattr(cli, "_record_every", ran)  # the CLI's last step before simulate
+
+
+@pytest.mark.parametrize("flag", ["--out", "--plot", "--save-state"])
+def test_an_output_in_a_missing_folder_is_refused_before_the_run(tmp_path, capsys, monkeypatch, flag):
+    _refused_before_running(monkeypatch)
+    bad = tmp_path / "nodir" / "x.h5"
+    assert cli.main(["run", "terzaghi", "--t-end", "0.02", flag, str(bad), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "does not exist" in err and "Traceback" not in err
+
+
+def test_an_existing_output_is_kept_unless_forced(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "notes.h5"
+    out.write_text("my notes")
+    with monkeypatch.context() as m:
+        _refused_before_running(m)
+        assert cli.main(["run", "terzaghi", "--t-end", "0.02", "--out", str(out), "--quiet"]) == 2
+    assert out.read_text() == "my notes" and "exists; it is kept" in capsys.readouterr().err
+    assert cli.main(["run", "terzaghi", "--t-end", "0.004", "--out", str(out), "--quiet", "--force"]) == 0
+    assert read_h5(out).attrs["scene"] == "terzaghi"
+
+
+def test_help_lists_every_scene_and_the_version(capsys):
+    from otmjax import __version__, scenes
+
+    with pytest.raises(SystemExit):
+        cli.main(["--version"])
+    assert __version__ in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        cli.main(["run", "--help"])
+    text = capsys.readouterr().out
+    assert all(name in text for name in scenes.names()) and re.search(r"\(default:\s+0\.8\)", text)
+    assert cli.main(["scenes"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len([ln for ln in lines if ln.split() and ln.split()[0] in scenes.names()]) == len(scenes.names())
+
+
+@pytest.mark.parametrize("setting, words", [
+    ("k=nan", "parameter k = nan is out of range"),
+    ("k=abc", "parameter k = 'abc' is not a number"),
+    ("nosuch=1", "has no parameter or option ['nosuch']; parameters"),
+    ("height=abc", "scene option height (default 10.0) = 'abc' is not a number"),
+    ("g=0", "parameter g = 0"),
+])
+def test_bad_settings_name_the_setting(capsys, setting, words):
+    assert cli.main(["run", "terzaghi", "--set", setting, "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert words in err and "Traceback" not in err
+
+
+def test_an_infinite_t_end_is_refused(capsys):
+    assert cli.main(["run", "terzaghi", "--t-end", "inf", "--quiet"]) == 2
+    assert "t_end = inf must be > 0 s and finite" in capsys.readouterr().err
+
+
+def test_calibrate_names_a_scene_mismatch_and_a_state_file(tmp_path, capsys):
+    out, state = tmp_path / "t.h5", tmp_path / "s.h5"
+    assert cli.main(["run", "terzaghi", "--t-end", "0.004", "--out", str(out), "--save-state", str(state),
+                     "--quiet"]) == 0
+    assert cli.main(["calibrate", "consolidation", "--data", str(out), "--steps", "1"]) == 2
+    assert "recorded on scene 'terzaghi', not 'consolidation'" in capsys.readouterr().err
+    assert cli.main(["calibrate", "terzaghi", "--data", str(state), "--steps", "1"]) == 2
+    assert "is an otmjax state file" in capsys.readouterr().err

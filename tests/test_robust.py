@@ -45,8 +45,9 @@ def test_divergence_is_reported_before_nan_and_the_record_kept(tmp_path):
     res = otmjax.simulate(scene, params, t_end=t_end, dt_factor=0.9, integrator="predictor-corrector",
                           stabilization="none")
     at = res.info["diverged_at"]
-    assert at["check"] == "magnitude" and 100 < at["step"] <= res.info["steps_run"] == 125
-    assert len(res.times) == 125 and at["t"] == float(res.times[at["step"] - 1])
+    # the records end where the run stopped (they went on to t_end, with NaN, on the landed main)
+    assert at["check"] == "magnitude" and 100 < at["step"] == res.info["steps_run"] < 125
+    assert len(res.times) == at["step"] and at["t"] == float(res.times[-1])
     assert 0 <= at["node"] < scene.n_nodes and at["x0"] == scene.nodes[at["node"]].tolist()
     report = res.info["report"]
     assert f"step {at['step']}" in report and f"node {at['node']}" in report
@@ -68,7 +69,9 @@ def test_cli_exits_non_zero_and_writes_a_diverged_run(tmp_path, capsys):
     files = ["--out", str(out), "--xdmf", "--quiet"]
     code = cli.main(["run", "consolidation", *sets, *options, "--t-end", repr(t_end), *files])
     assert code == 1
-    assert "DIVERGED at step" in capsys.readouterr().err
+    captured = capsys.readouterr()
+    assert captured.err.count("diverged at step") == 1  # the report once (it was printed twice)
+    assert ": diverged" in captured.out and "/125 steps" in captured.out
     with h5py.File(out) as f:
         assert json.loads(f.attrs["diverged_at"])["check"] == "magnitude"
     assert read_h5(out).attrs["diverged_at"]["step"] > 100
@@ -147,3 +150,30 @@ def test_float32_end_to_end(tmp_path, base):
     # ~1e-9 strain increments survive, and float32 resolves b - I of a 2e-5 strain to ~0.3 %. (Carrying
     # F itself, the increments rounded away against I and the error was 3e-2 here, 61 % by 400 steps.)
     assert rel < 1e-2, rel
+
+
+def test_resuming_a_checkpoint_restores_dt_and_equals_the_uninterrupted_run(tmp_path, base):
+    # on the landed main a restart without dt picked another step (pw off by 2e-6 ... 1.8e-3 relative)
+    from otmjax.io import load_checkpoint
+
+    scene, params, dt = base_scene()
+    first = otmjax.simulate(scene, params, t_end=40 * dt, dt=dt, chunk=40)
+    path = tmp_path / "state.h5"
+    save_state(path, first.final, scene=scene, params=params, info=first.info)
+    resumed = otmjax.simulate(scene, params, t_end=STEPS * dt, chunk=40, initial_state=load_checkpoint(path))
+    assert resumed.info["dt"] == base.info["dt"]
+    ref = np.asarray(base.final.pw)  # same dt and chunks: equal to round-off (bitwise on CPU)
+    np.testing.assert_allclose(np.asarray(resumed.final.pw), ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+    with pytest.raises(ValueError, match="does not match this run: k: 1e-05 in the file"):
+        otmjax.simulate(scene, params.replace(k=2e-5), t_end=STEPS * dt, initial_state=load_checkpoint(path))
+
+
+def test_cli_saves_and_resumes_a_state(tmp_path):
+    state, out = tmp_path / "s.h5", tmp_path / "r.h5"
+    assert cli.main(["run", "terzaghi", "--t-end", "0.004", "--save-state", str(state), "--quiet"]) == 0
+    assert cli.main(["run", "terzaghi", "--t-end", "0.008", "--resume", str(state), "--out", str(out),
+                     "--quiet"]) == 0
+    back = read_h5(out)
+    assert back.attrs["first_step"] > 0 and abs(back.time[-1] - 0.008) < 1e-12
+    assert cli.main(["run", "terzaghi", "--t-end", "0.008", "--resume", str(state), "--set", "k=2e-3",
+                     "--quiet"]) == 2

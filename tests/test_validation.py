@@ -29,7 +29,9 @@ def no_steps(monkeypatch):
     def stepped(*args, **kwargs):
         raise AssertionError("simulate ran a step before rejecting its input")
 
-    monkeypatch.setattr(simulate_module, "_jit_chunk", stepped)
+    # every runner simulate has: the host's while loop (_advance) and the scans under jit / grad
+    for runner in ("_advance", "_jit_chunk", "_jit_checkpointed_chunk"):
+        monkeypatch.setattr(simulate_module, runner, stepped)
 
 
 @pytest.mark.parametrize(

@@ -161,16 +161,20 @@ def _split(params: Params, overrides: dict):
     return params.replace(**changes) if changes else params, opts
 
 
-def profile_metrics(scene: Scene, params: Params, snapshot) -> dict:
-    """Accuracy measures of a column's pw-along-depth profile at one snapshot (nodes on the centre line).
+def profile_metrics(scene: Scene, params: Params, snapshot, *, field: bool = True) -> dict:
+    """Accuracy measures of a column's pw-along-depth profile at one snapshot, at the depths of the nodes
+    on the centre line: of the pw field there (default; what probes read) or, ``field=False``, of the
+    nodal LME coefficients (which LME does not interpolate: they carry modes the field does not show).
 
     ``max_over_load``, ``min_pw`` [Pa], ``oscillation`` (excess total variation / load,
     ``analytic.oscillation_measure``), the largest error against Terzaghi below 1 m and 2 m depth [Pa]
     and the boundary-layer values at 0.25 and 0.5 m depth with Terzaghi's.
     """
-    from ..plotting import depth_profile
+    from ..plotting import depth_profile, field_profile
 
     depth, pw = depth_profile(scene, snapshot)
+    if field:
+        depth, pw = field_profile(scene, params, snapshot, depth)
     t = snapshot["t"]
     load = float(params.load) * float(scene.load_history(t))
     ref = terzaghi_reference(scene, params, depth, t)

@@ -82,6 +82,9 @@ def strip_footing(
 
 
 def footing(**overrides):
-    """The §5.2 footing with `footing_params` (Params fields and builder options may be overridden)."""
+    """The paper's §5.2 vibrating strip footing on a saturated square stratum (Neo-Hookean).
+
+    `footing_params`; Params fields and builder options may be overridden.
+    """
     params, opts = _split(footing_params(), overrides)
     return strip_footing(params, **opts), params

@@ -84,6 +84,9 @@ def vertical_cut(
 
 
 def cut(**overrides):
-    """The §5.3 cut with `cut_params` (Params fields and builder options may be overridden)."""
+    """The paper's §5.3 vertical cut: a rigid strip pushed into saturated Drucker–Prager soil.
+
+    `cut_params`; Params fields and builder options may be overridden.
+    """
     params, opts = _split(cut_params(), overrides)
     return vertical_cut(params, **opts), params

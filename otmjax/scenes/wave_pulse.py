@@ -85,6 +85,9 @@ def fast_wave_arrival(scene: Scene, params: Params, position) -> float:
 
 
 def pulse(**overrides):
-    """The B.3 pulse with `pulse_params` (Params fields and builder options may be overridden)."""
+    """A 2-D pressure pulse on a saturated half-space (Breuer / Markert, REFERENCE B.3): a dynamic check.
+
+    `pulse_params`; Params fields and builder options may be overridden.
+    """
     params, opts = _split(pulse_params(), overrides)
     return wave_pulse(params, **opts), params
