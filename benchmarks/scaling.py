@@ -72,7 +72,7 @@ def measure(n_side, steps):
         "lme": lambda c: c + 1e-30 * lme_shape_functions(state.xp + c, state.x, state.nbr, state.mask, beta,
                                                          state.lam).lam,
         "search": lambda c: c + 1e-30 * model.grid(state.xp + c, state.x, model.radius).neighbors[:, :1],
-        "stress": lambda c: c + effective_stress(scene.material, params, state.F + c[:, :1, None], state.F,
+        "stress": lambda c: c + effective_stress(scene.material, params, state.H + c[:, :1, None], state.F,
                                                  state.history)[0][:, :2, 0] * 1e-30,
         "assembly": lambda c: c + 1e-30 * jnp.sum(acceleration(model, params, state, state.pw + c[0, 0], 0.0)[0])
         + 1e-30 * jnp.sum(pressure_rate(model, params, state, state.v, state.a, state.pw + c[0, 0], state.a_pw)),

@@ -75,9 +75,15 @@ def _snapshot(model, s: State) -> dict:
     }
 
 
+def _clock(s: State, t0, step0, dt) -> State:
+    """The time of ``s`` as t0 + (steps since step0) × dt: accumulated step by step, t drifted by ~n·eps·t
+    (float32 ended the column at 7.517 s instead of 7.5)."""
+    return eqx.tree_at(lambda q: q.t, s, t0 + (s.step - step0).astype(t0.dtype) * dt)
+
+
 def _run_chunk(integrator, model, params, state, dt, n):
     def body(s, _):
-        s = integrator.step(model, params, s, dt)
+        s = _clock(integrator.step(model, params, s, dt), state.t, state.step, dt)
         return s, (s.t,) + _probe_values(model, s)
 
     return jax.lax.scan(body, state, None, length=n)
@@ -97,7 +103,7 @@ def _run_chunk_dynamic(integrator, model, params, state, dt, n, capacity: int):
 
     def body(i, carry):
         s, buf = carry
-        s = integrator.step(model, params, s, dt)
+        s = _clock(integrator.step(model, params, s, dt), state.t, state.step, dt)
         rec = (s.t,) + _probe_values(model, s)
         return s, jax.tree_util.tree_map(lambda b, r: b.at[i].set(r), buf, rec)
 
@@ -178,11 +184,11 @@ def _check_resume(model: Model, params: Params, state: State) -> None:
         _check_capacity(model, state.xp, state.x)
 
 
-def _magnitude_limits(model: Model, params: Params) -> tuple[float, float]:
+def _magnitude_limits(scene: Scene, params: Params) -> tuple[float, float]:
     """|pw| [Pa] and |u| [m] beyond which a run is diverging: 1e6 × the largest pressure the scene can drive
     (the traction amplitude |load|, the overburden ρ g H under gravity, the stiffness D + Kw/n0 times an
     imposed strain, at least 1e-6 D) and 10 × the domain size."""
-    sc = model.scene
+    sc = scene
     size = float(np.ptp(sc.nodes, axis=0).max())
     load = abs(float(params.load))
     n0, D = float(params.n0), float(params.constrained_modulus)
@@ -207,7 +213,7 @@ def _check(model: Model, params: Params, s: State) -> Failure | None:
         a = int(np.argmax(~finite))
         return Failure("non-finite", f"pore pressure or displacement is not finite at node {a} "
                        f"(initially at {sc.nodes[a].tolist()})", _where("node", a, sc.nodes, s.x))
-    pw_limit, u_limit = _magnitude_limits(model, params)
+    pw_limit, u_limit = _magnitude_limits(model.scene, params)
     a = int(np.argmax(np.abs(pw)))
     if abs(pw[a]) > pw_limit:
         return Failure("magnitude", f"|pw| = {abs(pw[a]):.4g} Pa at node {a} (initially at "
@@ -472,11 +478,11 @@ def _thin(rec, step, every, last):
 def _diagnose(integ, model, params, chunk_start, state, rec, failure, step0, dt, capacity):
     """(state where it failed, records to keep of the chunk, diverged_at, report) for a chunk whose last
     state failed ``failure``: the first bad record, then the replay finds the first failed check."""
-    diverged_at = _first_bad(rec, step0, _magnitude_limits(model, params)[0])
+    diverged_at = _first_bad(rec, step0, _magnitude_limits(model.scene, params)[0])
     found = _replay(integ, model, params, chunk_start, dt, diverged_at["step"] - step0, capacity)
     if found is not None:  # the first check that failed, on the state where it failed
         failure, k, bad, last_good = found
-        diverged_at = {"step": step0 + k, "t": float(bad.t)}
+        diverged_at = {"step": step0 + k, "t": float(rec[0][k - 1])}  # the chunk's clock (the replay's differs by round-off)
         state = bad
     diverged_at.update(check=failure.check, **failure.where)
     report = (f"diverged at step {diverged_at['step']}, t = {diverged_at['t']:.6g} s: "

@@ -57,7 +57,7 @@ def step_jacobian(scene: Scene, params: Params, *, integrator="leapfrog", stabil
         rho = n * params.rho_w + (1 - n) * params.rho_s
         table, _ = node_table(model, shape.N, dN, s0.nbr, s0.mask)
         mass, storage = lumped_matrices(model, params, shape.N, s0.nbr, rho, n, volume, table)
-        tau, _, _ = effective_stress(scene.material, params, F, F, s0.history)
+        tau, _, _ = effective_stress(scene.material, params, f["H"], F, s0.history)
         return s0.__class__(**{
             **{k: getattr(s0, k) for k in s0.__dataclass_fields__},
             **f, "x": x, "N": shape.N, "dN": dN, "by_node": table, "J": J, "n": n, "rho": rho, "volume": volume,

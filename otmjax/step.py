@@ -18,7 +18,7 @@ import numpy as np
 from . import upw
 from .analytic import p_wave_speed
 from .lme import cutoff_radius, lme_shape_functions
-from .materials._common import det, matmul
+from .materials._common import jacobian_minus_one, matmul
 from .neighbors import CellGrid, neighbor_table
 from .params import Params
 from .scene import Scene
@@ -39,12 +39,12 @@ class Model(eqx.Module):
     by_node_width: int = eqx.field(static=True, default=0)
 
 
-def effective_stress(material, params: Params, F, dF, history):
-    """(τ' (P, d, d), history, εᵖ) at the d×d deformation ``F`` reached by ``dF``: ``material.stress`` in
-    3-D, ``material.plane_strain_stress`` (the in-plane block) in 2-D."""
-    if F.shape[-1] == 2:
-        return material.plane_strain_stress(params, F, dF, history)
-    return material.stress(params, F, dF, history)
+def effective_stress(material, params: Params, H, dF, history):
+    """(τ' (P, d, d), history, εᵖ) at the d×d deformation F = I + H reached by ``dF``, from the displacement
+    gradient H itself (``Material.stress_h``): in 3-D, or the in-plane block in 2-D."""
+    if H.shape[-1] == 2:
+        return material.plane_strain_stress_h(params, H, dF, history)
+    return material.stress_h(params, H, dF, history)
 
 
 def beta_of(scene: Scene, params: Params):
@@ -246,9 +246,8 @@ def move(model: Model, params: Params, s: State, du, transported=None, lump=True
     dxp, dH = transported
     xp = s.xp + dxp
     H = s.H + dH + matmul(dH, s.H)  # F_{k+1} = ΔF F_k, written for F - I so that float32 keeps small increments
-    eye = jnp.eye(d, dtype=du.dtype)
-    F, dF = eye + H, eye + dH
-    J = det(F)
+    dF = jnp.eye(d, dtype=du.dtype) + dH
+    J = 1.0 + jacobian_minus_one(H)  # as the stress forms it: e = J - 1 from H, without 1 - 1
     volume = J * jnp.asarray(sc.volumes, du.dtype)
     n = 1.0 - (1.0 - params.n0) / J  # step 3
     rho = n * params.rho_w + (1.0 - n) * params.rho_s  # step 4, Eq. 5
@@ -258,7 +257,7 @@ def move(model: Model, params: Params, s: State, du, transported=None, lump=True
         mass, storage = lumped_matrices(model, params, N, nbr, rho, n, volume, s.by_node) if lump else (
             s.mass, s.storage)
     with jax.named_scope("stress"):
-        tau, history, eps_p = effective_stress(sc.material, params, F, dF, s.history)  # step 6
+        tau, history, eps_p = effective_stress(sc.material, params, H, dF, s.history)  # step 6
     sigma = tau / J[:, None, None]
     return eqx.tree_at(
         lambda t: (t.x, t.u, t.xp, t.H, t.J, t.volume, t.n, t.rho, t.nbr, t.mask, t.N, t.dN, t.xi, t.lam,

@@ -35,8 +35,10 @@ class SweepResult(eqx.Module):
 
     ``params``: the batch (B members); ``times (n,)``; ``probes[name] = {"pw": (B, n), "u": (B, n, d)}``;
     ``sensitivities[name][field] (B, n)``: d pw / d field (or d pw / d log field), None from ``sweep``;
-    ``info``: dt, n_steps, batch size, devices used, diverged members (indices with non-finite pw),
-    compile_s (trace and compile) and run_s (the batched run) [s].
+    ``info``: dt, n_steps, batch size, devices used, diverged members (``diverged``: indices whose probe pw
+    went non-finite or beyond 1e6 × the scene's pressure scale; ``diverged_at``: member, first bad step,
+    its time and the member's swept values; ``report``: that in a sentence), compile_s (trace and
+    compile) and run_s (the batched run) [s].
     """
 
     params: Params
@@ -180,7 +182,8 @@ def sweep(scene: Scene, params_batch: Params, *, probes=None, devices=None, **si
     names, size, probes, base, kwargs = _prepare(scene, params_batch, probes, sim_kwargs)
     leaves = {name: jnp.asarray(getattr(params_batch, name)) for name in names}
     (times, records), timing = _run_batched(_member_run(scene, base, probes, kwargs), leaves, size, devices)
-    return SweepResult(params_batch, times[0], records, None, _info(kwargs, times[0], records, size, timing))
+    info = _info(kwargs, times[0], records, size, timing, scene, params_batch)
+    return SweepResult(params_batch, times[0], records, None, info)
 
 
 def sensitivities(scene: Scene, params_batch: Params, *, wrt=("k", "tau0"), log: bool = False, probes=None,
@@ -213,13 +216,27 @@ def sensitivities(scene: Scene, params_batch: Params, *, wrt=("k", "tau0"), log:
         return times, rec, sens
 
     (times, records, sens), timing = _run_batched(member, leaves, size, devices)
-    info = _info(kwargs, times[0], records, size, timing) | {"wrt": wrt, "log": log}
+    info = _info(kwargs, times[0], records, size, timing, scene, params_batch) | {"wrt": wrt, "log": log}
     return SweepResult(params_batch, times[0], records, sens, info)
 
 
-def _info(kwargs, times, records, size, timing):
-    finite = np.ones(size, bool)
-    for rec in records.values():
-        finite &= np.isfinite(np.asarray(rec["pw"])).all(axis=1)
+def _info(kwargs, times, records, size, timing, scene, params_batch):
+    """Run metadata, with every member that diverged named: no host check runs inside a batched run, so
+    its records are checked afterwards as ``simulate`` checks a chunk's (non-finite, or |pw| beyond 1e6 ×
+    the scene's pressure scale, ``simulate._magnitude_limits``)."""
+    from .simulate import _magnitude_limits
+
+    t = np.asarray(times)
+    pw = np.stack([np.asarray(rec["pw"]) for rec in records.values()], axis=-1) if records else np.zeros((size, len(t), 0))
+    diverged_at, batch = [], members(params_batch)
+    for i in range(size):
+        limit = _magnitude_limits(scene, batch[i])[0]
+        bad = ~(np.abs(pw[i]) <= limit).all(axis=-1)  # NaN compares False: bad
+        if bad.any():
+            k = int(np.argmax(bad))
+            values = {name: float(getattr(batch[i], name)) for name in batched_fields(params_batch)[0]}
+            diverged_at.append({"member": i, "step": k + 1, "t": float(t[k]), "params": values})
+    report = "; ".join(f"member {d['member']} ({', '.join(f'{k}={v:.4g}' for k, v in d['params'].items())}) "
+                       f"diverged at step {d['step']}, t = {d['t']:.6g} s" for d in diverged_at) or None
     return {"dt": kwargs["dt"], "n_steps": int(times.shape[0]), "batch": size,
-            "diverged": np.flatnonzero(~finite).tolist()} | timing
+            "diverged": [d["member"] for d in diverged_at], "diverged_at": diverged_at, "report": report} | timing

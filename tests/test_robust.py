@@ -146,10 +146,11 @@ def test_float32_end_to_end(tmp_path, base):
     assert pw32.dtype == np.float32
     pw64 = np.stack([np.asarray(r["pw"]) for r in base.probes.values()])
     rel = np.abs(pw32 - pw64).max() / np.abs(pw64).max()
-    # Measured 3.4e-3 (5.3e-3 after 400 steps, 8.9e-3 after 4000): the state carries H = F - I, so the
-    # ~1e-9 strain increments survive, and float32 resolves b - I of a 2e-5 strain to ~0.3 %. (Carrying
-    # F itself, the increments rounded away against I and the error was 3e-2 here, 61 % by 400 steps.)
-    assert rel < 1e-2, rel
+    # The state carries H = F - I, so the ~1e-9 strain increments survive, and the elastic laws form b - I
+    # and J - 1 from H (Material.stress_h): float32's 1.2e-7 resolution of 1 no longer rounds a 2e-5 strain.
+    # Measured 1.1e-5 (float32's eps is 6e-8 per operation over 80 steps); 3.4e-3 on the landed main (F = I + H
+    # formed for the stress), 61 % with F in the state. The bound leaves 10x room for another CPU's rounding.
+    assert rel < 1e-4, rel
 
 
 def test_resuming_a_checkpoint_restores_dt_and_equals_the_uninterrupted_run(tmp_path, base):

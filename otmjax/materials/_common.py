@@ -38,6 +38,17 @@ class Material(eqx.Module):
         deformation gradient ``F`` reached by the increment ``dF`` (F_new = dF @ F_old), the updated
         history and the equivalent plastic strain (zeros for elastic laws)."""
 
+    def stress_h(self, params, H: Tensors, dF: Tensors, history):
+        """``stress`` at F = I + H, for the displacement gradient H = F − I kept apart from I (the state
+        does): a law that forms b − I and J − 1 from H itself keeps strains far below float32's resolution
+        of 1 (~1e-5 on the column, whose F − I rounded to 1.2e-7 took 15 % of the load off pw near the
+        drained top). This default forms F (the plastic law: its return map starts from the increment)."""
+        return self.stress(params, H + identity_like(H[..., 0, 0], H.shape[-1]), dF, history)
+
+    def plane_strain_stress_h(self, params, H, dF, history):
+        """``plane_strain_stress`` at the 2×2 block F = I + H (see ``stress_h``)."""
+        return self.plane_strain_stress(params, H + identity_like(H[..., 0, 0], 2), dF, history)
+
     def plane_strain_stress(self, params, F, dF, history):
         """``stress`` in plane strain, for the 2×2 in-plane blocks ``F``, ``dF`` (the out-of-plane stretch
         is 1): ``(τ'`` in-plane ``(..., 2, 2)``, new history, εᵖ``)``. This default embeds the blocks in
@@ -95,6 +106,21 @@ def det(A: Tensors) -> Scalars:
     if A.shape[-1] == 2:
         return A[..., 0, 0] * A[..., 1, 1] - A[..., 0, 1] * A[..., 1, 0]
     return det3(A)
+
+
+def jacobian_minus_one(H: Tensors) -> Scalars:
+    """det(I + H) − 1 in closed form from the displacement gradient H (2×2 or 3×3): tr H + the principal
+    minors + det H, with no 1 − 1 cancellation (float32 keeps volumetric strains far below 1e-7)."""
+    if H.shape[-1] == 2:
+        return H[..., 0, 0] + H[..., 1, 1] + H[..., 0, 0] * H[..., 1, 1] - H[..., 0, 1] * H[..., 1, 0]
+    minors = sum(H[..., i, i] * H[..., j, j] - H[..., i, j] * H[..., j, i] for i, j in ((0, 1), (0, 2), (1, 2)))
+    return H[..., 0, 0] + H[..., 1, 1] + H[..., 2, 2] + minors + det3(H)
+
+
+def left_cauchy_green_minus_identity(H: Tensors) -> Tensors:
+    """b − I = F Fᵀ − I = H + Hᵀ + H Hᵀ for F = I + H, without forming F."""
+    Ht = jnp.swapaxes(H, -1, -2)
+    return H + Ht + matmul(H, Ht)
 
 
 def matmul(A: Tensors, B: Tensors) -> Tensors:

@@ -19,33 +19,41 @@ from ._common import (
     Tensors,
     check_elastic,
     check_range,
-    det,
     identity_like,
+    jacobian_minus_one,
     lame_constants,
-    matmul,
+    left_cauchy_green_minus_identity,
 )
 
 COMPACTION_GUARD = 1e-9  # gap J − (1 − n0) below which 1/gap is linearly continued
 
 
-def _pore_closure(gap: Scalars) -> Scalars:
-    """1/gap for gap ≥ COMPACTION_GUARD, its tangent line below (finite, with finite derivative)."""
+def _closure_difference(e: Scalars, n0) -> Scalars:
+    """1/n0 − 1/gap for the pore gap = J − 1 + n0 = e + n0: e/(n0 gap) for gap ≥ COMPACTION_GUARD (no
+    cancellation at small e), with 1/gap continued by its tangent line below (finite, finite derivative)."""
+    gap = e + n0
     above = gap > COMPACTION_GUARD
     safe = jnp.where(above, gap, COMPACTION_GUARD)
-    return jnp.where(above, 1.0 / safe, (2.0 * COMPACTION_GUARD - gap) / COMPACTION_GUARD**2)
+    tangent = (2.0 * COMPACTION_GUARD - gap) / COMPACTION_GUARD**2
+    return jnp.where(above, e / (n0 * safe), 1.0 / n0 - tangent)
+
+
+def kirchhoff_stress_h(H: Tensors, G, lam, n0) -> Tensors:
+    """Kirchhoff effective stress τ' [Pa] (Eq. 15) at F = I + H, for shear modulus G, Lamé λ [Pa] and
+    initial porosity n0, formed from the displacement gradient H (b − I and e = J − 1 without 1 − 1).
+
+    ``H`` is (..., 3, 3), or a plane-strain (..., 2, 2) block, for which b and J are those of the 3×3
+    embedding restricted to the plane, and so is τ'."""
+    e = jacobian_minus_one(H)
+    eye = identity_like(e, H.shape[-1])
+    # J/n0 − J/(J − 1 + n0) = e/n0 + (1 − n0)(1/n0 − 1/(e + n0)), e = J − 1
+    volumetric = lam * n0**2 * (e / n0 + (1.0 - n0) * _closure_difference(e, n0))  # Eq. 15
+    return G * left_cauchy_green_minus_identity(H) + volumetric[..., None, None] * eye
 
 
 def kirchhoff_stress(F: Tensors, G, lam, n0) -> Tensors:
-    """Kirchhoff effective stress τ' [Pa] (Eq. 15) for shear modulus G, Lamé λ [Pa] and initial porosity n0.
-
-    ``F`` is (..., 3, 3), or a plane-strain (..., 2, 2) block, for which b and J are those of the 3×3
-    ``embed3(F)`` restricted to the plane, and so is τ'."""
-    b = matmul(F, jnp.swapaxes(F, -1, -2))
-    J = det(F)
-    eye = identity_like(J, F.shape[-1])
-    # J/(J − 1 + n0) = 1 + (1 − n0)/(J − 1 + n0)
-    volumetric = lam * n0**2 * (J / n0 - 1.0 - (1.0 - n0) * _pore_closure(J - 1.0 + n0))  # Eq. 15
-    return G * (b - eye) + volumetric[..., None, None] * eye
+    """``kirchhoff_stress_h`` at the deformation gradient ``F`` (H = F − I)."""
+    return kirchhoff_stress_h(F - identity_like(F[..., 0, 0], F.shape[-1]), G, lam, n0)
 
 
 def validate(params) -> None:
@@ -60,13 +68,19 @@ class EhlersEipper(Material):
     def init_history(self, n_points: int, dtype):
         return ()
 
-    def stress(self, params, F: Tensors, dF: Tensors, history) -> tuple[Tensors, tuple, Scalars]:
+    def stress_h(self, params, H: Tensors, dF: Tensors, history) -> tuple[Tensors, tuple, Scalars]:
         G, lam, _ = lame_constants(params.E, params.nu)
-        tau = kirchhoff_stress(F, G, lam, params.n0)
-        return tau, history, jnp.zeros(F.shape[:-2], tau.dtype)
+        tau = kirchhoff_stress_h(H, G, lam, params.n0)
+        return tau, history, jnp.zeros(H.shape[:-2], tau.dtype)
+
+    def stress(self, params, F: Tensors, dF: Tensors, history) -> tuple[Tensors, tuple, Scalars]:
+        return self.stress_h(params, F - identity_like(F[..., 0, 0], F.shape[-1]), dF, history)
+
+    def plane_strain_stress_h(self, params, H: Tensors, dF: Tensors, history):
+        return self.stress_h(params, H, dF, history)  # kirchhoff_stress_h of a 2×2 H is the in-plane block
 
     def plane_strain_stress(self, params, F: Tensors, dF: Tensors, history):
-        return self.stress(params, F, dF, history)  # kirchhoff_stress of a 2×2 F is the in-plane block
+        return self.stress(params, F, dF, history)
 
     def validate(self, params) -> None:
         validate(params)

@@ -9,18 +9,32 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from ._common import Material, Scalars, Tensors, check_elastic, det, identity_like, lame_constants, matmul
+from ._common import (
+    Material,
+    Scalars,
+    Tensors,
+    check_elastic,
+    identity_like,
+    jacobian_minus_one,
+    lame_constants,
+    left_cauchy_green_minus_identity,
+)
+
+
+def kirchhoff_stress_h(H: Tensors, G, lam) -> Tensors:
+    """Kirchhoff effective stress τ' [Pa] at F = I + H for shear modulus G and Lamé λ [Pa], formed from the
+    displacement gradient H (b − I and ln J = log1p(J − 1) without 1 − 1).
+
+    ``H`` is (..., 3, 3), or a plane-strain (..., 2, 2) block, for which b and J are those of the 3×3
+    embedding restricted to the plane, and so is τ'."""
+    e = jacobian_minus_one(H)
+    eye = identity_like(e, H.shape[-1])
+    return G * left_cauchy_green_minus_identity(H) + (lam * jnp.log1p(e))[..., None, None] * eye
 
 
 def kirchhoff_stress(F: Tensors, G, lam) -> Tensors:
-    """Kirchhoff effective stress τ' [Pa] of deformation gradients ``F`` for shear modulus G and Lamé λ [Pa].
-
-    ``F`` is (..., 3, 3), or a plane-strain (..., 2, 2) block, for which b and J are those of the 3×3
-    ``embed3(F)`` restricted to the plane, and so is τ'."""
-    b = matmul(F, jnp.swapaxes(F, -1, -2))
-    J = det(F)
-    eye = identity_like(J, F.shape[-1])
-    return G * (b - eye) + (lam * jnp.log(J))[..., None, None] * eye
+    """``kirchhoff_stress_h`` at the deformation gradient ``F`` (H = F − I)."""
+    return kirchhoff_stress_h(F - identity_like(F[..., 0, 0], F.shape[-1]), G, lam)
 
 
 def validate(params) -> None:
@@ -34,13 +48,19 @@ class NeoHookean(Material):
     def init_history(self, n_points: int, dtype):
         return ()
 
-    def stress(self, params, F: Tensors, dF: Tensors, history) -> tuple[Tensors, tuple, Scalars]:
+    def stress_h(self, params, H: Tensors, dF: Tensors, history) -> tuple[Tensors, tuple, Scalars]:
         G, lam, _ = lame_constants(params.E, params.nu)
-        tau = kirchhoff_stress(F, G, lam)
-        return tau, history, jnp.zeros(F.shape[:-2], tau.dtype)
+        tau = kirchhoff_stress_h(H, G, lam)
+        return tau, history, jnp.zeros(H.shape[:-2], tau.dtype)
+
+    def stress(self, params, F: Tensors, dF: Tensors, history) -> tuple[Tensors, tuple, Scalars]:
+        return self.stress_h(params, F - identity_like(F[..., 0, 0], F.shape[-1]), dF, history)
+
+    def plane_strain_stress_h(self, params, H: Tensors, dF: Tensors, history):
+        return self.stress_h(params, H, dF, history)  # kirchhoff_stress_h of a 2×2 H is the in-plane block
 
     def plane_strain_stress(self, params, F: Tensors, dF: Tensors, history):
-        return self.stress(params, F, dF, history)  # kirchhoff_stress of a 2×2 F is the in-plane block
+        return self.stress(params, F, dF, history)
 
     def validate(self, params) -> None:
         validate(params)

@@ -1,0 +1,87 @@
+"""float32 against float64 on every built-in scene: the largest probe pw difference and the speed ratio.
+
+    python -m benchmarks.precision                      # all five scenes, each to its own t_end
+    python -m benchmarks.precision --scenes terzaghi    # some of them
+
+Each run is a fresh process (float32 needs jax_enable_x64 off from the start), the default solver
+(leapfrog, adaptive). The error is max over probes and recorded times of |pw32 − pw64|, divided by the
+load where the load is a pressure and by max |pw64| over the probes in every case; the speed ratio is
+float32 wall time / float64 wall time (set-up and compile included, as a user sees it). Writes
+benchmarks/results/precision.json and prints a markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+RESULTS = Path(__file__).parent / "results"
+
+RUN = """
+import sys, time, numpy as np, jax
+name, dtype, out = sys.argv[1:4]
+jax.config.update("jax_enable_x64", dtype == "float64")
+import otmjax
+from otmjax import scenes
+scene, params = scenes.get(name)
+t0 = time.perf_counter()
+res = otmjax.simulate(scene, params, dtype=dtype, warn_steps=None)
+wall = time.perf_counter() - t0
+np.savez(out, times=np.asarray(res.times, float), wall=wall, final_t=float(res.final.t),
+         pressure_load=float(params.load) if np.any(scene.traction) else np.nan,
+         diverged=res.info["diverged_at"] is not None, n_steps=res.info["n_steps"],
+         **{"pw_" + k: np.asarray(v["pw"], float) for k, v in res.probes.items()})
+"""
+
+
+def compare(name: str, folder: Path) -> dict:
+    runs = {}
+    for dtype in ("float64", "float32"):
+        out = folder / f"{name}_{dtype}.npz"
+        subprocess.run([sys.executable, "-c", RUN, name, dtype, str(out)], check=True)
+        runs[dtype] = np.load(out)
+    a, b = runs["float64"], runs["float32"]
+    probes = [k for k in a.files if k.startswith("pw_")]
+    n = min(len(a["times"]), len(b["times"]))
+    diff = max(float(np.max(np.abs(a[k][:n] - b[k][:n]))) for k in probes)
+    scale = max(float(np.max(np.abs(a[k]))) for k in probes)
+    load = float(a["pressure_load"])
+    return {"scene": name, "n_steps": int(a["n_steps"]), "max_abs_diff_pa": diff,
+            "over_load": diff / abs(load) if np.isfinite(load) else None, "over_max_pw64": diff / scale,
+            "final_t64": float(a["final_t"]), "final_t32": float(b["final_t"]),
+            "wall64_s": float(a["wall"]), "wall32_s": float(b["wall"]),
+            "speed_ratio_32_over_64": float(b["wall"]) / float(a["wall"]),
+            "diverged64": bool(a["diverged"]), "diverged32": bool(b["diverged"])}
+
+
+def main(argv=None):
+    from otmjax.scenes import names
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenes", default=",".join(names()))
+    args = p.parse_args(argv)
+    rows = []
+    print("| scene | steps | max |pw32 − pw64| / load | / max |pw64| | t_end 64 / 32 [s] | wall 64 / 32 [s] | ratio |")
+    print("|---|---|---|---|---|---|---|")
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in args.scenes.split(","):
+            r = compare(name, Path(tmp))
+            rows.append(r)
+            over_load = "—" if r["over_load"] is None else f"{r['over_load']:.2e}"
+            print(f"| {name} | {r['n_steps']:,} | {over_load} | {r['over_max_pw64']:.2e} | "
+                  f"{r['final_t64']:.6g} / {r['final_t32']:.6g} | {r['wall64_s']:.1f} / {r['wall32_s']:.1f} | "
+                  f"{r['speed_ratio_32_over_64']:.2f} |", flush=True)
+    RESULTS.mkdir(exist_ok=True)
+    meta = {"machine": f"{os.cpu_count()} cores, CPU", "load_average_after": os.getloadavg()[0]}
+    (RESULTS / "precision.json").write_text(json.dumps({**meta, "rows": rows}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
