@@ -68,7 +68,7 @@ def main(argv=None):
     p.add_argument("--scenes", default=",".join(names()))
     args = p.parse_args(argv)
     rows = []
-    print("| scene | steps | max |pw32 − pw64| / load | / max |pw64| | t_end 64 / 32 [s] | wall 64 / 32 [s] | ratio |")
+    print("| scene | steps | max abs(pw32 − pw64) / load | / max abs(pw64) | t_end 64 / 32 [s] | wall 64 / 32 [s] | ratio |")
     print("|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.scenes.split(","):
