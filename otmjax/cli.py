@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import ast
+import math
+import signal
 import sys
 
 
@@ -70,11 +72,17 @@ def _outputs(args):
 
     from .io import check_output
 
-    for path, what in ((args.out, "--out"), (args.plot, "--plot"), (args.save_state, "--save-state")):
+    named = [(args.out, "--out"), (args.plot, "--plot"), (args.save_state, "--save-state")]
+    if args.xdmf:
+        named.append((str(Path(args.out).with_suffix(".xdmf")), "--xdmf"))
+    seen = {}
+    for path, what in named:
         if path:
             check_output(path, overwrite=args.force, what=what)
-    if args.xdmf:
-        check_output(Path(args.out).with_suffix(".xdmf"), overwrite=args.force, what="--xdmf")
+            key = Path(path).resolve()
+            if key in seen:
+                raise ValueError(f"{what} and {seen[key]} name the same file {path!r}; name two files")
+            seen[key] = what
 
 
 def main(argv=None) -> int:
@@ -117,14 +125,18 @@ def _main(argv=None) -> int:
         res = simulate(scene, params, t_end=args.t_end, dt=args.dt, dt_factor=args.dt_factor,
                        integrator=args.integrator, stabilization=stab, progress=not args.quiet,
                        dtype=args.dtype, initial_state=start, record_every=record_every,
-                       warn_steps=int(args.warn_steps))
+                       warn_steps=int(args.warn_steps) if math.isfinite(args.warn_steps) else None)
     except ValueError as err:
         print(f"otmjax: error: {err}", file=sys.stderr)
         return 2
     _summary(scene, params, stab, res)
-    _write_outputs(args, scene, params, res)
+    try:
+        _write_outputs(args, scene, params, res)
+    except (ValueError, OSError) as err:  # checked before the run; what changed since (disk full, ...) is said
+        print(f"otmjax: error: writing the results: {err}", file=sys.stderr)
+        return 2
     if res.info["interrupted"] is not None:
-        return 130
+        return 128 + int(getattr(signal, res.info["interrupted"]["signal"]))  # 130 for SIGINT, 143 for SIGTERM
     return 1 if res.info["diverged_at"] is not None else 0
 
 

@@ -9,6 +9,7 @@ import hashlib
 import importlib
 import json
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from xml.etree import ElementTree as ET
@@ -51,7 +52,7 @@ def atomic_path(path, *, overwrite: bool = False, what: str = "output"):
     """A temporary path beside ``path`` that becomes ``path`` when the block ends without error: a crash
     or Ctrl-C while writing never leaves a half-written file, nor destroys the one that was there."""
     path = check_output(path, overwrite=overwrite, what=what)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial{path.suffix}")
+    tmp = path.with_name(f".partial-{os.getpid()}-{path.name}")  # same suffix: writers infer the format from it
     try:
         yield tmp
         os.replace(tmp, path)
@@ -216,8 +217,8 @@ def scene_fingerprint(scene) -> str:
         if isinstance(value, np.ndarray):
             digest.update(str((value.dtype.str, value.shape)).encode())
             digest.update(np.ascontiguousarray(value).tobytes())
-        else:
-            digest.update(repr(value).encode())
+        else:  # a plain function's repr holds its address: drop it, or no two processes would agree
+            digest.update(re.sub(r" at 0x[0-9a-f]+", "", repr(value)).encode())
     return digest.hexdigest()[:16]
 
 
@@ -273,6 +274,8 @@ class Checkpoint:
     def check(self, scene, params, dtype, *, allow_changes=False) -> None:
         """ValueError listing every difference between this checkpoint and (scene, params, dtype), unless
         ``allow_changes`` is True or names them (``"scene"``, ``"dtype"``, Params field names)."""
+        if isinstance(allow_changes, str):
+            allow_changes = (allow_changes,)
         allowed = set() if not allow_changes else ({"*"} if allow_changes is True else set(allow_changes))
         diffs = []
         fp = scene_fingerprint(scene)
@@ -281,12 +284,15 @@ class Checkpoint:
             diffs.append(f"scene: {self.scene!r} (fingerprint {self.fingerprint}) in the file, {scene.name!r} "
                          f"(fingerprint {fp}) now")
         for name, saved in (self.params or {}).items():
+            if not hasattr(params, name):
+                diffs.append(f"{name}: {saved!r} in the file, not a parameter of this otmjax")
+                continue
             try:
                 now = float(getattr(params, name))
             except (TypeError, jax.errors.ConcretizationTypeError):  # traced: its value is not on the host
                 continue
-            # a float32 run holds its params in float32: equal when saved rounds to the same value
-            rtol = 4 * np.finfo(np.asarray(getattr(params, name)).dtype).eps
+            # a float32 run holds its params in float32: equal when they round to the same value
+            rtol = 4 * max(np.finfo(np.asarray(getattr(params, name)).dtype).eps, np.finfo(self.dtype).eps)
             if not allowed & {"*", name} and not np.isclose(now, saved, rtol=rtol, atol=0.0, equal_nan=True):
                 diffs.append(f"{name}: {saved!r} in the file, {now!r} now")
         if dtype is not None and np.dtype(dtype).name != self.dtype and not allowed & {"*", "dtype"}:

@@ -44,7 +44,7 @@ def warn_run_length(n_steps: int, record_bytes: int, dt: float, warn_steps: int 
         warnings.warn(LongRunWarning(
             f"this run has {n_steps:,} steps of dt = {dt:.4g} s (warn_steps = {warn_steps:,}); its records take "
             f"{format_bytes(record_bytes)} (record_every= thins them). A stiffer water (Kw) or a finer layout "
-            "shortens dt; pass warn_steps=None to silence this"), stacklevel=3)
+            "shortens dt; pass warn_steps=None to silence this"), stacklevel=4)
 
 
 class Interrupts:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 import sys
 import time as _time
 from typing import Any, NamedTuple
@@ -337,10 +338,11 @@ def _simulate(scene, params, t_end, dt, dt_factor, integrator, stabilization, sn
     t_end = float(scene.t_end if t_end is None else t_end)
     if not (t_end > 0 and math.isfinite(t_end)):
         raise ValueError(f"t_end = {t_end!r} must be > 0 s and finite")
-    if isinstance(record_every, bool) or not (isinstance(record_every, int) and record_every >= 1):
+    if isinstance(record_every, bool) or not (isinstance(record_every, numbers.Integral) and record_every >= 1):
         raise ValueError(f"record_every = {record_every!r} must be a whole number of steps >= 1")
+    record_every = int(record_every)
     if isinstance(initial_state, Checkpoint):
-        initial_state.check(scene, params, dtype, allow_changes=allow_changes)
+        initial_state.check(scene, params, dtype or jnp.result_type(float), allow_changes=allow_changes)
         if dt is None and initial_state.dt is not None:
             dt = initial_state.dt  # the saved run's step: the continuation equals an uninterrupted run
         initial_state = initial_state.state
@@ -490,8 +492,8 @@ def _diagnose(integ, model, params, chunk_start, state, rec, failure, step0, dt,
     hint = _stale_dt_hint(model, params, chunk_start if found is None else last_good, dt)
     if hint:
         report += f". {hint}"
-    if found is None:  # no single step failed its checks: keep the chunk up to the first bad record
-        k = diverged_at["step"] - step0
+    if found is None:  # no single replayed step failed its checks: the state is the chunk's last, so are
+        k = len(rec[0])  # the records (they agree with Result.final; the report names the first bad record)
     return state, k, diverged_at, report
 
 

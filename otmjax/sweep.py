@@ -235,7 +235,8 @@ def _info(kwargs, times, records, size, timing, scene, params_batch):
         if bad.any():
             k = int(np.argmax(bad))
             values = {name: float(getattr(batch[i], name)) for name in batched_fields(params_batch)[0]}
-            diverged_at.append({"member": i, "step": k + 1, "t": float(t[k]), "params": values})
+            step = round(t[k] / kwargs["dt"])  # from the record's time (members start at rest): any cadence
+            diverged_at.append({"member": i, "step": step, "t": float(t[k]), "params": values})
     report = "; ".join(f"member {d['member']} ({', '.join(f'{k}={v:.4g}' for k, v in d['params'].items())}) "
                        f"diverged at step {d['step']}, t = {d['t']:.6g} s" for d in diverged_at) or None
     return {"dt": kwargs["dt"], "n_steps": int(times.shape[0]), "batch": size,

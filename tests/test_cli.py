@@ -55,6 +55,20 @@ def test_an_existing_output_is_kept_unless_forced(tmp_path, capsys, monkeypatch)
     assert read_h5(out).attrs["scene"] == "terzaghi"
 
 
+def test_two_outputs_on_one_file_are_refused_before_the_run(tmp_path, capsys, monkeypatch):
+    _refused_before_running(monkeypatch)
+    same = str(tmp_path / "x.h5")
+    assert cli.main(["run", "terzaghi", "--out", same, "--save-state", same, "--quiet"]) == 2
+    assert "--save-state and --out name the same file" in capsys.readouterr().err
+
+
+def test_scene_options_report_the_builders_own_defaults():
+    from otmjax import scenes
+
+    opts = scenes.options("consolidation")  # column's defaults, not Scene's (t_end 1.0, remap_every 1)
+    assert opts["t_end"] == 7.5 and opts["remap_every"] == 20 and opts["capacity_slack"] == 1.1
+
+
 def test_help_lists_every_scene_and_the_version(capsys):
     from otmjax import __version__, scenes
 

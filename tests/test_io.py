@@ -145,6 +145,7 @@ def test_a_checkpoint_refuses_another_scene_params_or_dtype_and_restores_dt(tmp_
     with pytest.raises(ValueError, match=r"k: 1e-05 in the file, 2e-05 now"):
         ckpt.check(scene, params.replace(k=2e-5), None)
     ckpt.check(scene, params.replace(k=2e-5), None, allow_changes=("k",))  # deliberate
+    ckpt.check(scene, params.replace(k=2e-5), None, allow_changes="k")  # one name as a string, not its letters
     other = scenes.column(params, height=2.0, spacing=0.25, name="t", load_history=Step(), width=0.5)
     with pytest.raises(ValueError, match="scene: 't' .* in the file"):
         ckpt.check(other, params, None)

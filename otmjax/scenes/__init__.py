@@ -7,6 +7,8 @@ import inspect
 import math
 import numbers
 
+import numpy as np
+
 from ..params import field_names
 from ..scene import Scene
 from .column import column, consolidation, profile_metrics, terzaghi, terzaghi_reference
@@ -44,7 +46,8 @@ def options(name: str) -> dict:
     params = inspect.signature(LAYOUTS[name]).parameters
     opts = {k: p.default for k, p in params.items() if k != "params" and p.kind is p.KEYWORD_ONLY}
     if any(p.kind is p.VAR_KEYWORD for p in params.values()):
-        opts.update({f.name: f.default for f in dataclasses.fields(Scene) if f.name in SCENE_OPTIONS})
+        opts.update({f.name: f.default for f in dataclasses.fields(Scene) if f.name in SCENE_OPTIONS
+                     and f.name not in opts})
     return opts
 
 
@@ -57,8 +60,10 @@ def _builder(name):
 
 def _number(what: str, value, integral: bool = False):
     """``value`` as a float (or int), else ValueError naming ``what``: text, booleans and None are not numbers."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{what} = {value!r} is not a number")  # noqa: TRY004 (ValueError: as every bad input)
+    if value is None or isinstance(value, (str, bytes, bool)) or np.ndim(value) != 0:  # arrays, tracers: Params checks
+        raise ValueError(f"{what} = {value!r} is not a number")
+    if not isinstance(value, numbers.Real):
+        return value  # a 0-d array or a tracer (jit / grad): Params checks what it can
     if integral:
         if not (math.isfinite(value) and float(value).is_integer()):
             raise ValueError(f"{what} = {value!r} must be a whole number")
