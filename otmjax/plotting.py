@@ -59,7 +59,9 @@ def plot_profile(path, scene, params, result, *, reference=None, title=None):
     ax.invert_yaxis()
     ax.set_xlabel("pore pressure pw [Pa]")
     ax.set_ylabel("depth [m]")
-    ax.set_title(title or f"{scene.name}: t = {snap['t']:.4g} s{run_status(result.info)}")
+    status = run_status(result.info)  # on its own line: "diverged at t = ..." would not fit beside the rest
+    ax.set_title(title or f"{scene.name}: t = {snap['t']:.4g} s" + (f"\n{status[2:]}" if status else ""),
+                 fontsize=10)
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
