@@ -16,15 +16,17 @@ def test_the_profile_is_the_field_linear_fields_exactly_and_the_checkerboard_ave
     linear = {"nodes_pw": 3.0 + 7.0 * (top - scene.nodes[:, 1])}
     got_depth, pw = field_profile(scene, params, linear, depth)
     np.testing.assert_allclose(pw, 3.0 + 7.0 * got_depth, rtol=0, atol=1e-9 * 17.0)
-    # a two-node checkerboard of ±1 Pa in the coefficients (the equal-order mode) is mostly averaged away in
-    # the field: the coefficients' profile swings ±1, the field's by far less (LME γ = 1.8 spreads each N_a
-    # over ~3 spacings)
+    # a two-node checkerboard of ±1 Pa in the coefficients (the equal-order mode) is halved in the field at
+    # the nodes' depths and vanishes between them: measured 0.504 and < 3e-5 (LME γ = 1.8 spreads each N_a
+    # over ~3 spacings); the bounds leave 10 % and 30x room
     rows = np.rint((top - scene.nodes[:, 1]) / 0.25).astype(int)
     checker = {"nodes_pw": np.where(rows % 2 == 0, 1.0, -1.0)}
     _, coeff = depth_profile(scene, checker)
     inner = (depth > 0.3) & (depth < 1.7)  # away from the boundaries, where LME is one-sided
     _, field = field_profile(scene, params, checker, depth)
-    assert np.abs(coeff).min() == 1.0 and np.abs(field[inner]).max() < 0.5
+    at_nodes = np.isclose(np.mod(depth, 0.25), 0.0) | np.isclose(np.mod(depth, 0.25), 0.25)
+    assert np.abs(coeff).min() == 1.0 and np.abs(field[inner & at_nodes]).max() < 0.55
+    assert np.abs(field[inner & ~at_nodes]).max() < 1e-3
 
 
 def test_the_field_profile_reads_what_the_probes_record():
