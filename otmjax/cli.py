@@ -142,8 +142,6 @@ def _main(argv=None) -> int:
 
 def _record_every(scene, params, args, duration) -> int:
     """The cadence that keeps at most ``MAX_RECORDS`` records (1 for runs shorter than that)."""
-    import math
-
     from .timestep import critical_time_step
 
     dt = args.dt or args.dt_factor * critical_time_step(scene, params)
