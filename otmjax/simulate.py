@@ -189,15 +189,14 @@ def _magnitude_limits(scene: Scene, params: Params) -> tuple[float, float]:
     """|pw| [Pa] and |u| [m] beyond which a run is diverging: 1e6 × the largest pressure the scene can drive
     (the traction amplitude |load|, the overburden ρ g H under gravity, the stiffness D + Kw/n0 times an
     imposed strain, at least 1e-6 D) and 10 × the domain size."""
-    sc = scene
-    size = float(np.ptp(sc.nodes, axis=0).max())
+    size = float(np.ptp(scene.nodes, axis=0).max())
     load = abs(float(params.load))
     n0, D = float(params.n0), float(params.constrained_modulus)
-    scales = [1e-6 * D, load if np.any(sc.traction) else 0.0]
-    if sc.gravity:
+    scales = [1e-6 * D, load if np.any(scene.traction) else 0.0]
+    if scene.gravity:
         scales.append((n0 * float(params.rho_w) + (1 - n0) * float(params.rho_s)) * float(params.g) * size)
-    if sc.prescribed is not None:
-        scales.append((D + float(params.Kw) / n0) * load * float(np.abs(sc.prescribed).max()) / size)
+    if scene.prescribed is not None:
+        scales.append((D + float(params.Kw) / n0) * load * float(np.abs(scene.prescribed).max()) / size)
     return 1e6 * max(scales), 10.0 * size
 
 

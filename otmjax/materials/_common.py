@@ -63,6 +63,28 @@ class Material(eqx.Module):
         """Host-side check of the parameters the law reads; raises ValueError naming the bad one."""
 
 
+class ElasticLaw(Material):
+    """A hyperelastic law written in the displacement gradient H (``stress_h``), with no history: ``stress``
+    of an F forms H = F − I, and the plane-strain block is ``stress_h`` of the 2×2 H itself (the closed
+    forms of b − I and J − 1 hold in 2-D)."""
+
+    def init_history(self, n_points: int, dtype):
+        return ()
+
+    @abc.abstractmethod
+    def stress_h(self, params, H: Tensors, dF: Tensors, history):
+        """``(tau, history, zeros)`` at F = I + H (``Material.stress_h``)."""
+
+    def stress(self, params, F: Tensors, dF: Tensors, history):
+        return self.stress_h(params, F - identity_like(F[..., 0, 0], F.shape[-1]), dF, history)
+
+    def plane_strain_stress_h(self, params, H: Tensors, dF: Tensors, history):
+        return self.stress_h(params, H, dF, history)
+
+    def plane_strain_stress(self, params, F: Tensors, dF: Tensors, history):
+        return self.stress(params, F, dF, history)
+
+
 def lame_constants(E, nu):
     """Shear modulus G, Lamé λ and bulk modulus K [Pa] from Young's modulus E [Pa] and Poisson's ratio ν."""
     G, lam = lame(E, nu)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from ._common import (
-    Material,
+    ElasticLaw,
     Scalars,
     Tensors,
     check_elastic,
@@ -62,25 +62,13 @@ def validate(params) -> None:
     check_range(params, "n0", 0.0, 1.0)
 
 
-class EhlersEipper(Material):
+class EhlersEipper(ElasticLaw):
     """Hyperelastic Ehlers–Eipper law with a compaction point; no history."""
-
-    def init_history(self, n_points: int, dtype):
-        return ()
 
     def stress_h(self, params, H: Tensors, dF: Tensors, history) -> tuple[Tensors, tuple, Scalars]:
         G, lam, _ = lame_constants(params.E, params.nu)
         tau = kirchhoff_stress_h(H, G, lam, params.n0)
         return tau, history, jnp.zeros(H.shape[:-2], tau.dtype)
-
-    def stress(self, params, F: Tensors, dF: Tensors, history) -> tuple[Tensors, tuple, Scalars]:
-        return self.stress_h(params, F - identity_like(F[..., 0, 0], F.shape[-1]), dF, history)
-
-    def plane_strain_stress_h(self, params, H: Tensors, dF: Tensors, history):
-        return self.stress_h(params, H, dF, history)  # kirchhoff_stress_h of a 2×2 H is the in-plane block
-
-    def plane_strain_stress(self, params, F: Tensors, dF: Tensors, history):
-        return self.stress(params, F, dF, history)
 
     def validate(self, params) -> None:
         validate(params)

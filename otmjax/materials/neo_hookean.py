@@ -10,7 +10,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from ._common import (
-    Material,
+    ElasticLaw,
     Scalars,
     Tensors,
     check_elastic,
@@ -42,25 +42,13 @@ def validate(params) -> None:
     check_elastic(params)
 
 
-class NeoHookean(Material):
+class NeoHookean(ElasticLaw):
     """Hyperelastic neo-Hookean law; no history."""
-
-    def init_history(self, n_points: int, dtype):
-        return ()
 
     def stress_h(self, params, H: Tensors, dF: Tensors, history) -> tuple[Tensors, tuple, Scalars]:
         G, lam, _ = lame_constants(params.E, params.nu)
         tau = kirchhoff_stress_h(H, G, lam)
         return tau, history, jnp.zeros(H.shape[:-2], tau.dtype)
-
-    def stress(self, params, F: Tensors, dF: Tensors, history) -> tuple[Tensors, tuple, Scalars]:
-        return self.stress_h(params, F - identity_like(F[..., 0, 0], F.shape[-1]), dF, history)
-
-    def plane_strain_stress_h(self, params, H: Tensors, dF: Tensors, history):
-        return self.stress_h(params, H, dF, history)  # kirchhoff_stress_h of a 2×2 H is the in-plane block
-
-    def plane_strain_stress(self, params, F: Tensors, dF: Tensors, history):
-        return self.stress(params, F, dF, history)
 
     def validate(self, params) -> None:
         validate(params)

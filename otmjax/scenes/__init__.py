@@ -60,7 +60,7 @@ def _builder(name):
 
 def _number(what: str, value, integral: bool = False):
     """``value`` as a float (or int), else ValueError naming ``what``: text, booleans and None are not numbers."""
-    if value is None or isinstance(value, (str, bytes, bool)) or np.ndim(value) != 0:  # arrays, tracers: Params checks
+    if value is None or isinstance(value, (str, bytes, bool)) or np.ndim(value) != 0:  # batches: batch_params
         raise ValueError(f"{what} = {value!r} is not a number")
     if not isinstance(value, numbers.Real):
         return value  # a 0-d array or a tracer (jit / grad): Params checks what it can
