@@ -47,7 +47,8 @@ def _parser():
     r.add_argument("--dt", type=float, default=None, help="time step [s] (instead of --dt-factor)")
     r.add_argument("--dtype", choices=("float32", "float64"), default="float64")
     r.add_argument("--out", default=None, help="write the result to this HDF5 file")
-    r.add_argument("--xdmf", action="store_true", help="also write an XDMF file next to --out, for ParaView")
+    r.add_argument("--xdmf", action="store_true",
+                   help="also write XDMF next to --out (FILE.xdmf: points, FILE.nodes.xdmf: nodes) for ParaView, meshio")
     r.add_argument("--plot", default=None,
                    help="draw pw along depth (columns) or the pw (and εᵖ) field with the probe histories to this PNG")
     r.add_argument("--save-state", default=None, metavar="FILE.h5",
@@ -74,7 +75,7 @@ def _outputs(args):
 
     named = [(args.out, "--out"), (args.plot, "--plot"), (args.save_state, "--save-state")]
     if args.xdmf:
-        named.append((str(Path(args.out).with_suffix(".xdmf")), "--xdmf"))
+        named += [(str(Path(args.out).with_suffix(suffix)), "--xdmf") for suffix in (".xdmf", ".nodes.xdmf")]
     seen = {}
     for path, what in named:
         if path:
@@ -185,7 +186,7 @@ def _write_outputs(args, scene, params, res) -> None:
         write_h5(args.out, res, params=params, scene=scene, overwrite=args.force)
         print(f"wrote {args.out}")
         if args.xdmf:
-            print(f"wrote {write_xdmf(args.out, overwrite=args.force)}")
+            print("wrote " + ", ".join(map(str, write_xdmf(args.out, overwrite=args.force).values())))
     if args.save_state:
         save_state(args.save_state, res.final, scene=scene, params=params, info=res.info, overwrite=args.force)
         print(f"wrote {args.save_state} (go on with --resume {args.save_state} --t-end T)")

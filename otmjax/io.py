@@ -102,6 +102,10 @@ def _write_h5(path, result, params, scene) -> None:
             g["pw"] = np.asarray(rec["pw"])
             g["u"] = np.asarray(rec["u"])
         for i, snap in enumerate(result.snapshots):
+            for where in ("nodes", "points"):  # vertex ids for write_xdmf, which then only reads this file
+                ids = f"xdmf/polyvertex_{len(snap[where + '_x'])}"
+                if ids not in f:
+                    f[ids] = np.arange(len(snap[where + "_x"]), dtype=np.int32)
             g = f.create_group(f"snapshots/{i}")
             g.attrs["t"] = snap["t"]
             for key, value in snap.items():
@@ -154,47 +158,60 @@ def read_h5(path) -> H5Result:
         return H5Result(attrs, f["time"][()], probes, snaps)
 
 
-def write_xdmf(h5_path, xdmf_path=None, *, overwrite: bool = False) -> Path:
-    """Write an XDMF 3 file (default: ``h5_path`` with suffix .xdmf) that lets ParaView open the snapshots
-    of a ``write_h5`` file: two temporal collections, ``points`` and ``nodes``, each a Polyvertex grid per
-    snapshot with every dataset of /snapshots/<i>/<points|nodes>/ but ``x`` as an attribute (1 column:
-    Scalar, d columns: Vector). 2-D positions use geometry type XY (ParaView sets z = 0). The vertex ids
-    0..n-1 are added to the HDF5 file as /xdmf/polyvertex_<n> (readers differ on implied connectivity).
-    An existing XDMF file is kept (``OutputPathError``) unless ``overwrite``."""
+def write_xdmf(h5_path, xdmf_path=None, *, overwrite: bool = False) -> dict:
+    """Write the snapshots of a ``write_h5`` file as XDMF 3 for ParaView and ``meshio``: the material points
+    at ``xdmf_path`` (default: ``h5_path`` with suffix .xdmf) and the nodes beside it (``<stem>.nodes.xdmf``).
+
+    Each file holds one temporal collection (``meshio.xdmf.TimeSeriesReader`` reads it; ``meshio.read``
+    reads single meshes, not time series) of Polyvertex grids, one per snapshot, with every dataset of
+    /snapshots/<i>/<points|nodes>/ as a named attribute (1 column: Scalar, d columns: Vector), the
+    positions ``x`` among them (the geometry moves; meshio keeps the first grid's). 2-D positions use
+    geometry type XY (ParaView sets z = 0). The HDF5 file is only read: the vertex ids are those
+    ``write_h5`` stored (/xdmf/polyvertex_<n>), inline for older files. Returns ``{"points": path,
+    "nodes": path}``; existing XDMF files are kept (``OutputPathError``) unless ``overwrite``."""
     h5_path = Path(h5_path)
-    xdmf_path = h5_path.with_suffix(".xdmf") if xdmf_path is None else Path(xdmf_path)
-    check_output(xdmf_path, overwrite=overwrite, what="XDMF file")
-    ref = os.path.relpath(h5_path.resolve(), xdmf_path.resolve().parent)
-    root = ET.Element("Xdmf", Version="3.0")
-    domain = ET.SubElement(root, "Domain")
-    with _open(h5_path, "r+") as f:  # r+: a missing file is an error, never created empty
+    paths = {"points": h5_path.with_suffix(".xdmf") if xdmf_path is None else Path(xdmf_path)}
+    paths["nodes"] = paths["points"].with_suffix(".nodes.xdmf")
+    for path in paths.values():
+        check_output(path, overwrite=overwrite, what="XDMF file")
+    with _open(h5_path) as f:
         if "snapshots" not in f:
             raise ValueError(f"{str(h5_path)!r} has no /snapshots: it is not a run written by otmjax.io.write_h5")
-        snaps = sorted(f.get("snapshots", {}), key=int)
-        for where in ("points", "nodes"):
-            series = ET.SubElement(domain, "Grid", Name=where, GridType="Collection",
-                                   CollectionType="Temporal")
-            for i in snaps:
-                g = f["snapshots"][i]
-                x = g[where]["x"]
-                grid = ET.SubElement(series, "Grid", Name=f"{where} {i}", GridType="Uniform")
-                ET.SubElement(grid, "Time", Value=repr(float(g.attrs["t"])))
-                topology = ET.SubElement(grid, "Topology", TopologyType="Polyvertex",
-                                         NumberOfElements=str(x.shape[0]), NodesPerElement="1")
-                ids = f"xdmf/polyvertex_{x.shape[0]}"
-                if ids not in f:
-                    f[ids] = np.arange(x.shape[0], dtype=np.int32)
-                _data_item(topology, f[ids], ref)
-                geometry = ET.SubElement(grid, "Geometry", GeometryType="XYZ" if x.shape[1] == 3 else "XY")
-                _data_item(geometry, x, ref)
-                for name, data in g[where].items():
-                    if name != "x":
-                        kind = "Scalar" if data.ndim == 1 else "Vector"
-                        attr = ET.SubElement(grid, "Attribute", Name=name, AttributeType=kind, Center="Node")
-                        _data_item(attr, data, ref)
+        trees = {where: _xdmf_tree(f, where, os.path.relpath(h5_path.resolve(), path.resolve().parent))
+                 for where, path in paths.items()}
+    for where, path in paths.items():
+        with atomic_path(path, overwrite=overwrite, what="XDMF file") as tmp:
+            trees[where].write(tmp, encoding="utf-8", xml_declaration=True)
+    return paths
+
+
+def _xdmf_tree(f, where: str, ref: str) -> ET.ElementTree:
+    """The XDMF tree of the ``where`` ("points" or "nodes") snapshots of the open ``write_h5`` file ``f``."""
+    root = ET.Element("Xdmf", Version="3.0")
+    series = ET.SubElement(ET.SubElement(root, "Domain"), "Grid", Name=where, GridType="Collection",
+                           CollectionType="Temporal")
+    for i in sorted(f["snapshots"], key=int):
+        g = f["snapshots"][i]
+        x = g[where]["x"]
+        t = float(g.attrs["t"])
+        grid = ET.SubElement(series, "Grid", Name=f"{where} t={t:.6g}", GridType="Uniform")
+        ET.SubElement(grid, "Time", Value=repr(t))
+        topology = ET.SubElement(grid, "Topology", TopologyType="Polyvertex", NumberOfElements=str(x.shape[0]),
+                                 NodesPerElement="1")
+        ids = f.get(f"xdmf/polyvertex_{x.shape[0]}")
+        if ids is None:  # a file from before write_h5 stored them
+            item = ET.SubElement(topology, "DataItem", Dimensions=str(x.shape[0]), NumberType="Int",
+                                 Precision="4", Format="XML")
+            item.text = " ".join(map(str, range(x.shape[0])))
+        else:
+            _data_item(topology, ids, ref)
+        geometry = ET.SubElement(grid, "Geometry", GeometryType="XYZ" if x.shape[1] == 3 else "XY")
+        _data_item(geometry, x, ref)
+        for name, data in g[where].items():
+            kind = "Scalar" if data.ndim == 1 else "Vector"
+            _data_item(ET.SubElement(grid, "Attribute", Name=name, AttributeType=kind, Center="Node"), data, ref)
     ET.indent(root)
-    ET.ElementTree(root).write(xdmf_path, encoding="utf-8", xml_declaration=True)
-    return xdmf_path
+    return ET.ElementTree(root)
 
 
 def _data_item(parent, dataset, h5_ref):

@@ -66,29 +66,53 @@ def test_xdmf_references_every_dataset_with_its_shape(tmp_path, run):
     h5 = tmp_path / "run.h5"
     write_h5(h5, res, params=params, scene=scene)
     (tmp_path / "view").mkdir()
-    xdmf = write_xdmf(h5, tmp_path / "view" / "run.xdmf")  # in another folder: a relative .h5 path
-    root = ET.parse(xdmf).getroot()
-    assert root.tag == "Xdmf" and root.get("Version") == "3.0"
-    series = {g.get("Name"): g for g in root.find("Domain").findall("Grid")}
-    assert set(series) == {"points", "nodes"}
+    paths = write_xdmf(h5, tmp_path / "view" / "run.xdmf")  # in another folder: a relative .h5 path
+    assert paths == {"points": tmp_path / "view" / "run.xdmf", "nodes": tmp_path / "view" / "run.nodes.xdmf"}
     with h5py.File(h5) as f:
-        for where, grids in series.items():
-            assert grids.get("CollectionType") == "Temporal"
+        for where, xdmf in paths.items():
+            root = ET.parse(xdmf).getroot()
+            assert root.tag == "Xdmf" and root.get("Version") == "3.0"
+            (grids,) = root.find("Domain").findall("Grid")  # one collection per file: meshio reads one
+            assert grids.get("Name") == where and grids.get("CollectionType") == "Temporal"
             steps = grids.findall("Grid")
             assert len(steps) == len(res.snapshots) == 3
             times = [float(g.find("Time").get("Value")) for g in steps]
             assert np.all(np.diff(times) > 0) and times[0] == 0.0
             for g in steps:
+                assert g.get("Name") == f"{where} t={float(g.find('Time').get('Value')):.6g}"  # named blocks
                 assert g.find("Topology").get("TopologyType") == "Polyvertex"
                 assert g.find("Geometry").get("GeometryType") == "XY"
                 names = {a.get("Name") for a in g.findall("Attribute")}
-                assert names == ({"pw", "J", "eps_p"} if where == "points" else {"u", "pw"})
+                assert names == ({"x", "pw", "J", "eps_p"} if where == "points" else {"x", "u", "pw"})
                 for item in g.iter("DataItem"):
                     file, path = item.text.split(":")
                     assert (xdmf.parent / file).resolve() == h5.resolve()
                     shape = tuple(int(n) for n in item.get("Dimensions").split())
                     assert f[path].shape == shape
                     assert int(item.get("Precision")) == f[path].dtype.itemsize
+
+
+def test_meshio_reads_the_xdmf_and_the_hdf5_file_is_left_as_it_was(tmp_path, run):
+    """meshio failed on the landed main ("Only supports one grid right now": points and nodes were two
+    collections in one file; its time-series reader takes the first collection and the wrong positions),
+    and write_xdmf added datasets to the finished run file."""
+    meshio = pytest.importorskip("meshio")
+    scene, params, res = run
+    h5 = tmp_path / "run.h5"
+    write_h5(h5, res, params=params, scene=scene)
+    before = h5.read_bytes()
+    paths = write_xdmf(h5)
+    assert h5.read_bytes() == before
+    for where, xdmf in paths.items():
+        with meshio.xdmf.TimeSeriesReader(xdmf) as reader:
+            points, cells = reader.read_points_cells()
+            assert cells[0].type == "vertex" and len(cells[0].data) == len(points)
+            for k, snap in enumerate(res.snapshots):
+                t, data, _ = reader.read_data(k)
+                assert t == snap["t"]
+                np.testing.assert_array_equal(data["pw"], snap[f"{where}_pw"])  # the same numbers, bit for bit
+                np.testing.assert_array_equal(data["x"], snap[f"{where}_x"])
+            np.testing.assert_array_equal(points, res.snapshots[0][f"{where}_x"])
 
 
 # Files that are not what a reader expects: on the landed main each was a raw KeyError / OSError, or (XDMF)
@@ -109,7 +133,7 @@ def test_readers_name_the_file_they_cannot_read(tmp_path, run):
         load_state(truncated)
     with pytest.raises(ValueError, match="missing.h5' does not exist"):
         write_xdmf(tmp_path / "missing.h5")
-    assert not (tmp_path / "missing.h5").exists() and not (tmp_path / "missing.xdmf").exists()
+    assert not list(tmp_path.glob("missing*"))
 
 
 def test_writers_keep_an_existing_file_and_never_leave_half_a_file(tmp_path, run, monkeypatch):

@@ -75,7 +75,7 @@ def test_cli_exits_non_zero_and_writes_a_diverged_run(tmp_path, capsys):
     with h5py.File(out) as f:
         assert json.loads(f.attrs["diverged_at"])["check"] == "magnitude"
     assert read_h5(out).attrs["diverged_at"]["step"] > 100
-    assert out.with_suffix(".xdmf").exists()
+    assert out.with_suffix(".xdmf").exists() and out.with_suffix(".nodes.xdmf").exists()
 
 
 def test_restart_continues_exactly(tmp_path, base):
