@@ -56,7 +56,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     from otmjax import integrators, stabilization
-    from otmjax.simulate import _jit_chunk
+    from otmjax.adjoint import _jit_chunk
     from otmjax.step import build_model, initial_state
 
     opts = {"remap": {"remap_every": 1, "neighbor_every": 10}, "no_remap": {"remap_every": 0}}[args.mode]

@@ -42,8 +42,8 @@ def measure(n_side, steps):
     import jax.numpy as jnp
 
     from otmjax import integrators, stabilization
+    from otmjax.adjoint import _jit_chunk
     from otmjax.lme import lme_shape_functions
-    from otmjax.simulate import _jit_chunk
     from otmjax.step import acceleration, beta_of, build_model, effective_stress, initial_state, pressure_rate
 
     row = {}

@@ -4,18 +4,21 @@ __version__ = "0.1.0"
 
 from . import analytic as analytic
 from . import scenes as scenes
+from .adjoint import Checkpointed as Checkpointed
+from .adjoint import Plain as Plain
+from .adjoint import make_step as make_step
 from .calibrate import CalibrationResult as CalibrationResult
 from .calibrate import calibrate as calibrate
 from .integrators import Leapfrog as Leapfrog
 from .integrators import PredictorCorrector as PredictorCorrector
 from .params import Params as Params
+from .saveat import SaveAt as SaveAt
 from .scene import Scene as Scene
-from .simulate import Checkpointed as Checkpointed
-from .simulate import Plain as Plain
 from .simulate import Result as Result
 from .simulate import simulate as simulate
 from .stabilization import Stabilization as Stabilization
 from .state import State as State
+from .step import reaction_force as reaction_force
 from .sweep import SweepResult as SweepResult
 from .sweep import batch_params as batch_params
 from .sweep import sensitivities as sensitivities

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from .checks import check_name
 from .params import _RANGES, Params, field_names
 from .scene import Scene
 from .sweep import time_step, traced_run
@@ -129,19 +130,19 @@ def calibrate(
     def objective(theta):
         res = traced_run(scene, coords.params(params, theta), **kwargs)
         predicted = {name: interpolate_history(res.times, res.probes[name]["pw"], t_data[name]) for name in observed}
-        return loss(predicted, observed), predicted
+        return loss(predicted, observed), (predicted, res.final.status, res.final.failed_step)
 
     optimizer = optimizer or default_optimizer()
     value_and_grad = jax.value_and_grad(objective, has_aux=True)
 
     @jax.jit
     def iterate(theta, opt_state):  # one compiled program: loss, gradient, optimizer step, projection
-        (value, predicted), grad = value_and_grad(theta)
+        (value, (predicted, status, failed_step)), grad = value_and_grad(theta)
         updates, opt_state = optimizer.update(grad, opt_state, theta)
-        return value, predicted, grad, coords.project(optax.apply_updates(theta, updates)), opt_state
+        return value, predicted, grad, coords.project(optax.apply_updates(theta, updates)), opt_state, (status, failed_step)
 
     start = time.perf_counter()
-    trace = _descend(iterate, coords, optimizer, steps, tol)
+    trace = _descend(iterate, coords, optimizer, steps, tol, kwargs["dt"])
     wall = time.perf_counter() - start
     losses = np.array(trace["losses"])
     best = int(np.argmin(losses)) if losses.size else 0
@@ -153,15 +154,21 @@ def calibrate(
                              history, trace["best_predicted"], trace["start_predicted"], fit, trace["report"], info)
 
 
-def _descend(iterate, coords, optimizer, steps, tol) -> dict:
+def _descend(iterate, coords, optimizer, steps, tol, dt) -> dict:
     """The optimizer loop: losses, gradient norms and iterates θ at each evaluated iterate, the predicted
-    curves at the start and at the best iterate, and a report if it stopped on a non-finite loss."""
+    curves at the start and at the best iterate, and a report if it stopped on a run that failed a check
+    (``State.status``: its step and check named) or a non-finite loss."""
     theta = coords.project(coords.start)
     opt_state = optimizer.init(theta)
     out = {"losses": [], "norms": [], "thetas": [], "start_predicted": {}, "best_predicted": {}, "report": None}
     for i in range(steps + 1):
-        value, predicted, grad, new_theta, new_state = iterate(theta, opt_state)
+        value, predicted, grad, new_theta, new_state, (status, failed_step) = iterate(theta, opt_state)
         value, grad = float(value), np.asarray(grad)
+        if int(status):  # even where the loss is finite: it is the loss of a run that went wrong
+            out["report"] = (f"the run at optimizer step {i} ({coords.describe(theta)}) diverged at step "
+                             f"{int(failed_step)}, t = {int(failed_step) * dt:.6g} s: the {check_name(status)} "
+                             "check failed; tighten bounds or lower the learning rate")
+            break
         if not (math.isfinite(value) and np.all(np.isfinite(grad))):
             out["report"] = (f"non-finite loss or gradient at step {i} ({coords.describe(theta)}): the run went "
                              "unstable there; tighten bounds or lower the learning rate")

@@ -108,7 +108,7 @@ def _main(argv=None) -> int:
 
     jax.config.update("jax_enable_x64", args.dtype == "float64")
 
-    from . import scenes, simulate
+    from . import SaveAt, scenes, simulate
     from .io import load_checkpoint
 
     overrides = {} if args.tau0 is None else {"tau0": args.tau0}
@@ -123,9 +123,11 @@ def _main(argv=None) -> int:
             record_every = _record_every(scene, params, args, t_end - (0.0 if start is None else start.state.t))
         else:
             record_every = args.record_every
+        # a scene with prescribed nodes records the reaction on them with the probes (/saved/reaction)
+        fn = _reaction if scene.prescribed is not None else None
         res = simulate(scene, params, t_end=args.t_end, dt=args.dt, dt_factor=args.dt_factor,
                        integrator=args.integrator, stabilization=stab, progress=not args.quiet,
-                       dtype=args.dtype, initial_state=start, record_every=record_every,
+                       dtype=args.dtype, initial_state=start, saveat=SaveAt(every=record_every, fn=fn),
                        warn_steps=int(args.warn_steps) if math.isfinite(args.warn_steps) else None)
     except ValueError as err:
         print(f"otmjax: error: {err}", file=sys.stderr)
@@ -139,6 +141,12 @@ def _main(argv=None) -> int:
     if res.info["interrupted"] is not None:
         return 128 + int(getattr(signal, res.info["interrupted"]["signal"]))  # 130 for SIGINT, 143 for SIGTERM
     return 1 if res.info["diverged_at"] is not None else 0
+
+
+def _reaction(model, params, state) -> dict:
+    from .step import reaction_force
+
+    return {"reaction": reaction_force(model, params, state)}
 
 
 def _record_every(scene, params, args, duration) -> int:
@@ -166,12 +174,9 @@ def _summary(scene, params, stab, res) -> None:
         print(f"t = {last['t']:.4g} s: pw at the points max {np.max(pw):.4g} Pa, min {np.min(pw):.4g} Pa")
     for name, rec in res.probes.items():
         print(f"  probe {name}: pw = {float(rec['pw'][-1]):.6g} Pa")
-    if scene.prescribed is not None:
-        from .stabilization import get as get_stabilization
-        from .step import build_model, reaction_force
-
-        force = np.asarray(reaction_force(build_model(scene, params, get_stabilization(stab)), params, res.final))
-        print(f"  reaction on the prescribed nodes at t = {float(res.final.t):.4g} s: {force.tolist()} N/m")
+    if "reaction" in res.saved and len(res.times):
+        force = np.asarray(res.saved["reaction"][-1])
+        print(f"  reaction on the prescribed nodes at t = {float(res.times[-1]):.4g} s: {force.tolist()} N/m")
     if info["report"]:
         print(f"otmjax: the run {info['report']}", file=sys.stderr)
 

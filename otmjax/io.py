@@ -101,6 +101,8 @@ def _write_h5(path, result, params, scene) -> None:
             g = f.create_group(f"probes/{name}")
             g["pw"] = np.asarray(rec["pw"])
             g["u"] = np.asarray(rec["u"])
+        for key, leaf in jax.tree_util.tree_flatten_with_path(getattr(result, "saved", ()))[0]:
+            f[f"saved/{_leaf_name(key)}"] = np.asarray(leaf)  # SaveAt(fn=...): one row per /time
         for i, snap in enumerate(result.snapshots):
             for where in ("nodes", "points"):  # vertex ids for write_xdmf, which then only reads this file
                 ids = f"xdmf/polyvertex_{len(snap[where + '_x'])}"
@@ -114,6 +116,12 @@ def _write_h5(path, result, params, scene) -> None:
                     g[f"{where}/{what}"] = value
 
 
+def _leaf_name(path) -> str:
+    """A pytree path as an HDF5 name: ``{"reaction": x}`` -> ``reaction``, ``(a, b)`` -> ``0``, ``1``."""
+    parts = [str(getattr(k, "key", getattr(k, "idx", getattr(k, "name", k)))) for k in path]
+    return "/".join(parts) or "value"
+
+
 @dataclass
 class H5Result:
     """What ``read_h5`` returns: attributes (params/load/diverged_at decoded from JSON), arrays."""
@@ -122,6 +130,7 @@ class H5Result:
     time: np.ndarray
     probes: dict = field(default_factory=dict)
     snapshots: list = field(default_factory=list)
+    saved: dict = field(default_factory=dict)  # /saved/<name>: what SaveAt(fn=...) recorded, one row per time
 
 
 def _open(path, mode="r"):
@@ -147,6 +156,10 @@ def read_h5(path) -> H5Result:
             if key in attrs:
                 attrs[key] = json.loads(attrs[key])
         probes = {name: {k: g[k][()] for k in g} for name, g in f.get("probes", {}).items()}
+        saved = {}
+        if "saved" in f:
+            f["saved"].visititems(lambda name, obj: saved.update({name: obj[()]}) if isinstance(obj, h5py.Dataset)
+                                  else None)
         snaps = []
         for i in sorted(f.get("snapshots", {}), key=int):
             g = f["snapshots"][i]
@@ -155,7 +168,7 @@ def read_h5(path) -> H5Result:
                 for what in g[where]:
                     snap[f"{where}_{what}"] = g[where][what][()]
             snaps.append(snap)
-        return H5Result(attrs, f["time"][()], probes, snaps)
+        return H5Result(attrs, f["time"][()], probes, snaps, saved)
 
 
 def write_xdmf(h5_path, xdmf_path=None, *, overwrite: bool = False) -> dict:
@@ -352,6 +365,9 @@ def _write_tree(parent, name, value):
         parent[name] = np.asarray(value)
 
 
+_ADDED_LEAVES = {"status": 0, "failed_step": -1}  # State leaves newer than the format: their value at rest
+
+
 def _read_tree(node):
     if isinstance(node, h5py.Dataset):
         return jnp.asarray(node[()])
@@ -365,6 +381,9 @@ def _read_tree(node):
     cls = getattr(importlib.import_module(module), qualname)
     obj = object.__new__(cls)  # as a pytree unflatten does: no __init__, fields set directly
     for fld in dataclasses.fields(cls):
+        if fld.name in _ADDED_LEAVES and fld.name not in node:  # a state saved before the leaf existed
+            object.__setattr__(obj, fld.name, jnp.asarray(_ADDED_LEAVES[fld.name], jnp.int32))
+            continue
         if fld.name not in node:
             raise ValueError(f"state file has no {node.name}/{fld.name}: it was written by an older otmjax "
                              f"(version {node.file.attrs.get('version', '?')}); run the scene again from rest")

@@ -17,7 +17,8 @@ class State(eqx.Module):
     gradient less the identity: per-step increments ~1e-9 would round away in float32 against I), ``J = det F``, ``n`` porosity,
     ``rho`` mixture density, ``volume``, ``sigma`` effective Cauchy stress (in-plane block, tension
     positive), ``history`` material history, ``eps_p`` equivalent plastic strain. Shape functions at
-    ``xp``: ``nbr``/``mask`` neighbour table, ``N``, ``dN`` (integration-consistent when the scene allows, ``upw.consistent_gradients``), the same table read by node ``by_node`` (width 0 unless the scene never re-maps), LME multipliers ``lam`` and ``lme_ok``.
+    ``xp``: ``nbr``/``mask`` neighbour table, ``N``, ``dN`` (integration-consistent when the scene allows, ``upw.consistent_gradients``), the same table read by node ``by_node`` (width 0 unless the scene never re-maps), LME multipliers ``lam`` and ``lme_ok``. The run's health: ``status`` and ``failed_step``
+    (``checks.update_status``), carried so that a diverged run is named under jit, grad and vmap too.
     """
 
     t: Float[Array, ""]
@@ -49,6 +50,8 @@ class State(eqx.Module):
     lam: Float[Array, "points dim"]
     lme_ok: Bool[Array, " points"]
     overflow: Bool[Array, ""]
+    status: Int[Array, ""]  # 0, or 1 + the index in checks.CHECKS of the first check that failed (sticky)
+    failed_step: Int[Array, ""]  # the step at which it failed (-1 while status is 0)
 
     @property
     def F(self):

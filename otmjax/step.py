@@ -17,6 +17,7 @@ import numpy as np
 
 from . import upw
 from .analytic import p_wave_speed
+from .checks import magnitude_limits
 from .lme import cutoff_radius, lme_shape_functions
 from .materials._common import jacobian_minus_one, matmul
 from .neighbors import CellGrid, neighbor_table
@@ -37,6 +38,7 @@ class Model(eqx.Module):
     probe_nbr: Any  # (n_probes, K)
     # M of the table read by node (``upw.ByNode``) when the scene never re-maps, else 0 (sums by scatter)
     by_node_width: int = eqx.field(static=True, default=0)
+    limits: Any = None  # (|pw|, |u|) beyond which the run is diverging: checks.magnitude_limits
 
 
 def effective_stress(material, params: Params, H, dF, history):
@@ -78,7 +80,7 @@ def build_model(scene: Scene, params: Params, stabilization: Stabilization) -> M
         width = int(np.bincount(listed, minlength=scene.n_nodes).max())
     grid = CellGrid.build(scene.nodes, float(radius.max()), capacity=capacity)
     probe_N, probe_nbr = field_weights(scene, params, grid, [p for _, p in scene.probes])
-    return Model(scene, stabilization, grid, radius, probe_N, probe_nbr, width)
+    return Model(scene, stabilization, grid, radius, probe_N, probe_nbr, width, magnitude_limits(scene, params))
 
 
 def field_weights(scene: Scene, params: Params, grid, positions):
@@ -185,6 +187,7 @@ def initial_state(model: Model, params: Params, dtype=None) -> State:
         rho=rho, volume=volume, sigma=jnp.zeros((p, d, d), dtype), history=sc.material.init_history(p, dtype),
         eps_p=jnp.zeros(p, dtype), nbr=nbr, mask=mask, N=shape.N, dN=dN, by_node=table, xi=xi, lam=shape.lam,
         lme_ok=shape.converged, overflow=overflow | wide,
+        status=jnp.zeros((), jnp.int32), failed_step=jnp.full((), -1, jnp.int32),
     )
     a, a_pw = acceleration(model, params, state, state.pw, state.t)
     return eqx.tree_at(lambda s: (s.a, s.a_pw), state, (a, a_pw))

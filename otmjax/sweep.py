@@ -9,6 +9,7 @@ code runs on one CPU, on N simulated host devices, on GPUs.
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import itertools
 import time
@@ -35,9 +36,9 @@ class SweepResult(eqx.Module):
 
     ``params``: the batch (B members); ``times (n,)``; ``probes[name] = {"pw": (B, n), "u": (B, n, d)}``;
     ``sensitivities[name][field] (B, n)``: d pw / d field (or d pw / d log field), None from ``sweep``;
-    ``info``: dt, n_steps, batch size, devices used, diverged members (``diverged``: indices whose probe pw
-    went non-finite or beyond 1e6 × the scene's pressure scale; ``diverged_at``: member, first bad step,
-    its time and the member's swept values; ``report``: that in a sentence), compile_s (trace and
+    ``info``: dt, n_steps, batch size, devices used, diverged members (``diverged``: indices of the members
+    that failed a check of ``checks.CHECKS`` at some step; ``diverged_at``: member, first failed step, its
+    time, the check and the member's swept values; ``report``: that in a sentence), compile_s (trace and
     compile) and run_s (the batched run) [s].
     """
 
@@ -121,17 +122,27 @@ def traced_run(scene: Scene, params: Params, **sim_kwargs):
     probe weights, ...) is evaluated at trace time, as ``simulate`` expects; pass ``dt``. Without a
     checkpointed adjoint the run is one scan (no host checks run under a trace anyway): the chunks of
     simulate's host loop would each be inlined into the compiled program."""
-    sim_kwargs = {"chunk": 1 << 62, "snapshot_times": ()} | sim_kwargs
+    save = sim_kwargs.get("saveat")
+    if save is None:
+        sim_kwargs = {"snapshot_times": ()} | sim_kwargs
+    elif save.times is None:  # no snapshots by default: they are the host's
+        sim_kwargs = sim_kwargs | {"saveat": dataclasses.replace(save, times=())}
+    sim_kwargs = {"chunk": 1 << 62} | sim_kwargs
     with jax.ensure_compile_time_eval():
         return simulate(scene, params, **sim_kwargs)
 
 
+_STATUS = "__status__"  # the members' (State.status, State.failed_step), beside their probe records
+
+
 def _member_run(scene, base, probes, sim_kwargs):
-    """leaves -> (times, {probe: {"pw", "u"}}) for one member whose fields ``leaves`` are traced."""
+    """leaves -> (times, {probe: {"pw", "u"}, _STATUS: (status, failed step)}) for one member whose fields
+    ``leaves`` are traced."""
 
     def run(leaves):
         res = traced_run(scene, base.replace(**leaves), **sim_kwargs)
-        return res.times, {name: res.probes[name] for name in probes}
+        records = {name: res.probes[name] for name in probes}
+        return res.times, records | {_STATUS: (res.final.status, res.final.failed_step)}
 
     return run
 
@@ -176,8 +187,8 @@ def sweep(scene: Scene, params_batch: Params, *, probes=None, devices=None, **si
         sim_kwargs: passed to ``simulate`` (t_end, dt or dt_factor, integrator, stabilization, ...);
             dt is common to the batch: by default ``dt_factor`` × the smallest member's CFL bound.
     Returns:
-        ``SweepResult`` with ``probes[name]["pw"] (B, n)``. A member that went unstable has non-finite
-        entries and its index in ``info["diverged"]`` (no host checks run inside the batch).
+        ``SweepResult`` with ``probes[name]["pw"] (B, n)``. A member that went unstable has its index,
+        step and failed check in ``info["diverged"]`` / ``info["diverged_at"]`` (checked in the graph).
     """
     names, size, probes, base, kwargs = _prepare(scene, params_batch, probes, sim_kwargs)
     leaves = {name: jnp.asarray(getattr(params_batch, name)) for name in names}
@@ -221,23 +232,19 @@ def sensitivities(scene: Scene, params_batch: Params, *, wrt=("k", "tau0"), log:
 
 
 def _info(kwargs, times, records, size, timing, scene, params_batch):
-    """Run metadata, with every member that diverged named: no host check runs inside a batched run, so
-    its records are checked afterwards as ``simulate`` checks a chunk's (non-finite, or |pw| beyond 1e6 ×
-    the scene's pressure scale, ``simulate._magnitude_limits``)."""
-    from .simulate import _magnitude_limits
+    """Run metadata, with every member that diverged named with its step and the check that failed: the
+    checks ran in the graph at every step of every member (``State.status``)."""
+    from .checks import check_name
 
-    t = np.asarray(times)
-    pw = np.stack([np.asarray(rec["pw"]) for rec in records.values()], axis=-1) if records else np.zeros((size, len(t), 0))
+    status, failed_step = (np.asarray(a) for a in records.pop(_STATUS))
     diverged_at, batch = [], members(params_batch)
-    for i in range(size):
-        limit = _magnitude_limits(scene, batch[i])[0]
-        bad = ~(np.abs(pw[i]) <= limit).all(axis=-1)  # NaN compares False: bad
-        if bad.any():
-            k = int(np.argmax(bad))
-            values = {name: float(getattr(batch[i], name)) for name in batched_fields(params_batch)[0]}
-            step = round(t[k] / kwargs["dt"])  # from the record's time (members start at rest): any cadence
-            diverged_at.append({"member": i, "step": step, "t": float(t[k]), "params": values})
+    for i in np.nonzero(status)[0]:
+        step = int(failed_step[i])
+        values = {name: float(getattr(batch[i], name)) for name in batched_fields(params_batch)[0]}
+        diverged_at.append({"member": int(i), "step": step, "t": step * kwargs["dt"],  # members start at rest
+                            "check": check_name(status[i]), "params": values})
     report = "; ".join(f"member {d['member']} ({', '.join(f'{k}={v:.4g}' for k, v in d['params'].items())}) "
-                       f"diverged at step {d['step']}, t = {d['t']:.6g} s" for d in diverged_at) or None
+                       f"diverged at step {d['step']}, t = {d['t']:.6g} s: {d['check']} check failed"
+                       for d in diverged_at) or None
     return {"dt": kwargs["dt"], "n_steps": int(times.shape[0]), "batch": size,
             "diverged": [d["member"] for d in diverged_at], "diverged_at": diverged_at, "report": report} | timing

@@ -58,3 +58,41 @@ def _power_iteration(coeff, N, dN, nbr, volume, storage, free, p, iterations):
         return jnp.where(norm_q > 0, q / norm_q, q), norm_q / jnp.linalg.norm(p)
 
     return jax.lax.fori_loop(0, iterations, body, (p / jnp.linalg.norm(p), jnp.zeros((), p.dtype)))[1]
+
+
+def bounds_if_concrete(model, params, state):
+    """(CFL bound, diffusion bound) where they can be evaluated on the host (None when traced)."""
+    try:  # concrete whenever the stiffness, porosity and densities are (e.g. differentiating k or tau0)
+        dt_crit = critical_time_step(model.scene, params)
+    except jax.errors.ConcretizationTypeError:
+        dt_crit = None
+    try:
+        dt_diff = diffusion_time_step(model, params, state)
+    except jax.errors.ConcretizationTypeError:
+        dt_diff = None
+    return dt_crit, dt_diff
+
+
+def choose_time_step(model, params, state, dt, dt_factor: float = 0.8, check_cfl: bool = True):
+    """(dt, CFL bound, diffusion bound): ``dt_factor`` × the smaller bound when ``dt`` is None, else ``dt``
+    checked against both (ValueError naming the bound it exceeds, unless ``check_cfl`` is False)."""
+    dt_crit, dt_diff = bounds_if_concrete(model, params, state)
+    if dt is None:
+        if dt_crit is None:
+            raise ValueError("pass dt explicitly when differentiating with respect to stiffness or densities")
+        if not 0 < dt_factor:
+            raise ValueError(f"dt_factor = {dt_factor!r} must be > 0")
+        dt = dt_factor * min(dt_crit, dt_diff or math.inf)
+    if not (dt > 0 and math.isfinite(dt)):
+        raise ValueError(f"dt = {dt!r} must be a finite time step > 0 s")
+    if check_cfl and dt_crit is not None and dt > dt_crit:
+        raise ValueError(
+            f"dt = {dt:.4g} s exceeds the CFL bound h/Vc = {dt_crit:.4g} s (Eq. 14, h = {model.scene.h_min:g} m); "
+            "use a smaller dt or dt_factor < 1"
+        )
+    if check_cfl and dt_diff is not None and dt > dt_diff:
+        raise ValueError(
+            f"dt = {dt:.4g} s exceeds the pore-pressure diffusion bound 2/λ_max = {dt_diff:.4g} s (Darcy flow "
+            f"with k = {float(params.k):.3g} m/s plus the stabilization's α-Laplacian); use a smaller dt"
+        )
+    return dt, dt_crit, dt_diff

@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pytest
 
-from otmjax import cli, scenes
+from otmjax import cli, critical_time_step, scenes, simulate
 from otmjax.calibrate import _Coordinates, calibrate
 from otmjax.loads import Ramp
 from otmjax.scenes.column import terzaghi_params
@@ -107,3 +107,23 @@ def test_cli_calibrates_from_an_h5_file(tmp_path, capsys):
     assert "recorded with 0.001" in capsys.readouterr().out
     summary = json.loads(out.read_text())
     assert abs(summary["fitted"]["k"] / 1e-3 - 1) < 0.01  # as above, from 3.3× off
+
+
+def test_an_iterate_whose_run_diverges_is_named_with_its_step_and_check():
+    # DME as printed is unstable for tau0 > 0 (rho = 1.60 per step at CFL 0.8, test_stability): the first
+    # iterate's run diverges. The checks run in the graph under grad (State.status); on the landed main the
+    # loop stopped on "non-finite loss" and did not say where the run failed (or ran on, had the loss been
+    # finite). The reference: the host's numpy checks after every step of the same run.
+    params = TRUE.replace(tau0=0.5)
+    dt = 0.8 * critical_time_step(SCENE, params)
+    t_end = 400 * dt
+    host = simulate(SCENE, params, t_end=t_end, dt=dt, stabilization="dme")
+    ref = host.info["diverged_at"]
+    assert ref is not None and ref["step"] < 400
+    times = np.asarray(host.times[:50])
+    data = {"z=0.5": (times, np.asarray(host.probes["z=0.5"]["pw"][:50]))}
+    result = calibrate(SCENE, params, data, fit=("tau0",), steps=3,
+                       sim_kwargs={"dt": dt, "t_end": t_end, "stabilization": "dme"})
+    assert result.info["steps_run"] == -1  # it stopped at the first evaluation
+    assert (f"the run at optimizer step 0 (tau0 = 0.5) diverged at step {ref['step']}, "
+            f"t = {ref['step'] * dt:.6g} s: the {ref['check']} check failed") in result.report

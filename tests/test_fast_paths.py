@@ -12,10 +12,10 @@ import numpy as np
 
 import otmjax
 from otmjax import scenes, upw
+from otmjax.adjoint import _run_chunk
 from otmjax.integrators import get as get_integrator
 from otmjax.layouts import axis, rectangle
 from otmjax.lme import cutoff_radius, lme_shape_functions
-from otmjax.simulate import _run_chunk
 from otmjax.stabilization import get as get_stabilization
 from otmjax.step import build_model, initial_state, shape_functions
 from otmjax.timestep import critical_time_step

@@ -62,6 +62,42 @@ def test_divergence_is_reported_before_nan_and_the_record_kept(tmp_path):
     assert back.snapshots[-1]["t"] == float(res.final.t)  # the bad state is kept to look at
 
 
+def test_the_checks_run_in_the_graph_and_throw_raises_where_asked(tmp_path):
+    """Errors as a policy (issue 17): the state carries the first failed check and its step (State.status),
+    computed in the graph at every step, so it holds under jit, grad and vmap where no host check runs; on
+    the landed main a traced run had no status and throw= did not exist. The reference is the host's numpy
+    check after every step (the replay)."""
+    from otmjax.checks import CHECKS
+    from otmjax.simulate import SimulationDiverged
+    from otmjax.sweep import traced_run
+
+    scene, params, t_end, _ = diverging_run()
+    kwargs = {"t_end": t_end, "dt_factor": 0.9, "integrator": "predictor-corrector", "stabilization": "none"}
+    host = otmjax.simulate(scene, params, **kwargs)
+    at = host.info["diverged_at"]
+    assert CHECKS[int(host.status) - 1] == at["check"] and int(host.final.failed_step) == at["step"]
+    with pytest.raises(SimulationDiverged, match=f"diverged at step {at['step']}") as caught:
+        otmjax.simulate(scene, params, **kwargs, throw=True)
+    assert caught.value.result.info["diverged_at"] == at
+    kwargs["dt"] = host.info["dt"]  # traced runs take dt explicitly (as sweeps and calibrate do)
+
+    def run(load, throw=False):
+        return traced_run(scene, params.replace(load=load), **kwargs, throw=throw)
+
+    final = jax.jit(lambda load: run(load).final)(params.load)
+    assert (int(final.status), int(final.failed_step)) == (int(host.status), at["step"])
+    # vmap: a member without load stays at rest (the unstable modes are never excited): status 0
+    loads = np.array([0.0, float(params.load)])
+    finals = jax.jit(jax.vmap(lambda load: run(load).final))(loads)
+    np.testing.assert_array_equal(finals.status, [0, int(host.status)])
+    np.testing.assert_array_equal(finals.failed_step, [-1, at["step"]])
+    with pytest.raises(Exception, match=f"the {at['check']} check failed"):  # eqx.error_if under jit + vmap
+        jax.block_until_ready(jax.jit(jax.vmap(lambda load: run(load, throw=True).times))(loads))
+    assert np.all(np.asarray(jax.jit(lambda load: run(load, throw=True).times)(0.0)) > 0)  # a good run passes
+    with pytest.raises(ValueError, match=f"initial_state diverged at step {at['step']}"):
+        otmjax.simulate(scene, params, **(kwargs | {"t_end": 2 * t_end}), initial_state=host.final)
+
+
 def test_cli_exits_non_zero_and_writes_a_diverged_run(tmp_path, capsys):
     _, _, t_end, options = diverging_run()  # the same run as above: compiled once
     out = tmp_path / "run.h5"
@@ -111,7 +147,8 @@ def test_grad_with_progress(capsys):
 
     k = 1e-5
     grad = float(jax.grad(probe_pw)(k))
-    assert capsys.readouterr().err == ""  # traced: nothing printed
+    # traced: the meter is called from the graph (on the landed main nothing was printed under grad)
+    assert "step 40/40" in capsys.readouterr().err
     h = 1e-3 * k
     fd = (float(probe_pw(k + h)) - float(probe_pw(k - h))) / (2 * h)
     assert grad != 0.0

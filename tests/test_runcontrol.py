@@ -14,6 +14,7 @@ from otmjax.loads import Step
 from otmjax.runcontrol import Interrupts, LongRunWarning, format_duration
 
 simulate_module = sys.modules["otmjax.simulate"]
+adjoint_module = sys.modules["otmjax.adjoint"]
 
 
 def small():
@@ -81,7 +82,7 @@ def test_a_long_run_is_announced_before_its_first_step(monkeypatch):
         raise AssertionError("a step ran before the warning")
 
     scene, params, _ = small()
-    monkeypatch.setattr(simulate_module, "_advance", ran)
+    monkeypatch.setattr(adjoint_module, "_advance", ran)
     with pytest.raises(AssertionError, match="a step ran"), pytest.warns(LongRunWarning) as caught:
         otmjax.simulate(scene, params.replace(Kw=1e12), t_end=1.0, warn_steps=10**4)
     message = str(caught[0].message)

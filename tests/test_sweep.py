@@ -109,8 +109,9 @@ def test_sweep_shards_the_batch_over_simulated_host_devices(swept, tmp_path):
 
 def test_a_diverging_member_is_named_with_its_step_and_values():
     # DME as printed (-alpha on both terms) is unstable for tau0 > 0 (rho = 1.60 per step at CFL 0.8,
-    # test_stability) and equals no stabilization at tau0 = 0: one member of two diverges. No host check
-    # runs inside the batch; on the landed main info said only "diverged": [1] once pw was NaN.
+    # test_stability) and equals no stabilization at tau0 = 0: one member of two diverges. The checks run
+    # in the graph (State.status); on the landed main info said only "diverged": [1] once pw was NaN, then
+    # the first probe record beyond the limit, steps after a node passed it.
     params = otmjax.Params()
     scene = scenes.column(params, height=2.0, spacing=0.25, name="t", probe_depths=(0.5, 1.0))
     batch = otmjax.batch_params(params, tau0=[0.0, 0.5])
@@ -118,8 +119,10 @@ def test_a_diverging_member_is_named_with_its_step_and_values():
     swept = otmjax.sweep(scene, batch, t_end=400 * dt, dt=dt, stabilization="dme")
     (at,) = swept.info["diverged_at"]
     assert at["member"] == 1 and at["params"] == {"tau0": 0.5} and swept.info["diverged"] == [1]
-    pw = np.stack([np.asarray(r["pw"][1]) for r in swept.probes.values()], axis=-1)
-    limit = 1e6 * 100.0  # _magnitude_limits: 1e6 x the 100 Pa traction amplitude
-    first_bad = int(np.argmax(~(np.abs(pw) <= limit).all(axis=-1))) + 1
-    assert at["step"] == first_bad and 0 < first_bad < 400 and at["t"] == pytest.approx(first_bad * dt, rel=1e-9)
-    assert "member 1 (tau0=0.5) diverged at step" in swept.info["report"]
+    # the reference: the host's numpy checks after every step of the same member run alone
+    host = otmjax.simulate(scene, params.replace(tau0=0.5), t_end=400 * dt, dt=dt, stabilization="dme")
+    ref = host.info["diverged_at"]
+    assert (at["step"], at["check"]) == (ref["step"], ref["check"]) and 0 < at["step"] < 400
+    assert at["t"] == pytest.approx(at["step"] * dt, rel=1e-9)
+    assert f"member 1 (tau0=0.5) diverged at step {at['step']}" in swept.info["report"]
+    assert f"{ref['check']} check failed" in swept.info["report"]

@@ -14,7 +14,7 @@ from otmjax.neighbors import NeighborCapacityError
 from otmjax.stabilization import PROJECTION
 from otmjax.step import build_model, initial_state
 
-simulate_module = sys.modules["otmjax.simulate"]
+adjoint_module = sys.modules["otmjax.adjoint"]
 
 
 def column(**kw):
@@ -29,9 +29,9 @@ def no_steps(monkeypatch):
     def stepped(*args, **kwargs):
         raise AssertionError("simulate ran a step before rejecting its input")
 
-    # every runner simulate has: the host's while loop (_advance) and the scans under jit / grad
+    # every runner the adjoint policies have: the host's while loop (_advance) and the scans under jit / grad
     for runner in ("_advance", "_jit_chunk", "_jit_checkpointed_chunk"):
-        monkeypatch.setattr(simulate_module, runner, stepped)
+        monkeypatch.setattr(adjoint_module, runner, stepped)
 
 
 @pytest.mark.parametrize(

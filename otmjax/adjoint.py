@@ -1,0 +1,206 @@
+"""Adjoint policies: they own the compiled time loop of a chunk of steps, and so how reverse mode
+differentiates it (after diffrax's ``AbstractAdjoint``). ``simulate`` runs chunks between host checks;
+each chunk is one call of ``adjoint.runner(...)``.
+
+Plain: one ``lax.scan`` per chunk (reverse mode stores every step's residuals). Checkpointed: each chunk
+under ``jax.checkpoint`` (memory ~ √steps). Outside reverse mode (nothing traced) both run the same
+``fori_loop`` of traced length, compiled once whatever the chunk lengths.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from . import checks as _checks
+from .saveat import SaveAt
+
+
+def _clock(s, t0, step0, dt):
+    """The time of ``s`` as t0 + (steps since step0) × dt: accumulated step by step, t drifted by ~n·eps·t
+    (float32 ended the column at 7.517 s instead of 7.5)."""
+    return eqx.tree_at(lambda q: q.t, s, t0 + (s.step - step0).astype(t0.dtype) * dt)
+
+
+def probe_values(model, s):
+    """(pw (Q,), u (Q, d)) at the scene's probes: the fields interpolated with the probes' LME weights."""
+    pw = jnp.einsum("qk,qk->q", model.probe_N, s.pw[model.probe_nbr])
+    u = jnp.einsum("qk,qkd->qd", model.probe_N, s.u[model.probe_nbr])
+    return pw, u
+
+
+def record(model, params, s, save: SaveAt | None):
+    """One record: (t, probe pw, probe u, ``save.fn``'s pytree or ())."""
+    saved = () if save is None or save.fn is None else save.fn(model, params, s)
+    return (s.t, *probe_values(model, s), saved)
+
+
+def _one_step(integrator, model, params, s, start, dt):
+    """One step of the loop, checking the state it starts from: read from the loop's carry, the checks have
+    no producer for XLA to fuse into them (checking the new state duplicated part of the step into the
+    reductions: +12 % a step without re-mapping). The loop checks its last state after it (``_checked``)."""
+    s = _checks.update_status(model, params, s)
+    return _clock(integrator.step(model, params, s, dt), start.t, start.step, dt)
+
+
+def _checked(model, params, out):
+    """(state, records) with the state checked: the last state of a chunk, which no step started from."""
+    s, rec = out
+    return _checks.update_status(model, params, s), rec
+
+
+def _run_chunk(integrator, model, params, state, dt, n, save=None, meter=None):
+    """``n`` steps (static) as a ``lax.scan``: (state, records), each record stacked along the steps.
+
+    With a ``meter`` (``progress.ProgressMeter``), scans of ``meter.every`` steps inside a scan over them,
+    the meter called from the graph after each: progress under jit / grad / vmap without a branch per step.
+    """
+
+    def body(s, _):
+        s = _one_step(integrator, model, params, s, state, dt)
+        return s, record(model, params, s, save)
+
+    every = 0 if meter is None else min(n, meter.every or max(1, n // 100))
+    if not every or every >= n:
+        return _checked(model, params, jax.lax.scan(body, state, None, length=n))
+
+    def block(s, _):
+        s, rec = jax.lax.scan(body, s, None, length=every)
+        jax.debug.callback(meter.from_graph, s.step)
+        return s, rec
+
+    blocks, rest = divmod(n, every)
+    s, rec = jax.lax.scan(block, state, None, length=blocks)
+    rec = jax.tree_util.tree_map(lambda r: r.reshape((blocks * every,) + r.shape[2:]), rec)
+    if rest:
+        s, tail = jax.lax.scan(body, s, None, length=rest)
+        rec = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), rec, tail)
+        jax.debug.callback(meter.from_graph, s.step)
+    return _checked(model, params, (s, rec))
+
+
+_jit_chunk = eqx.filter_jit(_run_chunk)
+
+
+def _checkpointed_chunk(integrator, model, params, state, dt, n, save=None, meter=None):
+    fn = jax.checkpoint(lambda p, s: _run_chunk(integrator, model, p, s, dt, n, save, meter))
+    return fn(params, state)
+
+
+_jit_checkpointed_chunk = eqx.filter_jit(_checkpointed_chunk)
+
+
+def _run_chunk_dynamic(integrator, model, params, state, dt, n, capacity: int, save=None):
+    """``n`` steps (a traced count, ≤ ``capacity``): one compilation serves every chunk length.
+
+    The records fill the first n rows of (capacity, …) buffers. A while loop, so not reverse-mode
+    differentiable: used when nothing is traced.
+    """
+    rec0 = jax.eval_shape(lambda s: record(model, params, s, save), state)
+    buf = jax.tree_util.tree_map(lambda r: jnp.zeros((capacity,) + r.shape, r.dtype), rec0)
+
+    def body(i, carry):
+        s, buf = carry
+        s = _one_step(integrator, model, params, s, state, dt)
+        return s, jax.tree_util.tree_map(lambda b, r: b.at[i].set(r), buf, record(model, params, s, save))
+
+    return _checked(model, params, jax.lax.fori_loop(0, n, body, (state, buf)))
+
+
+_jit_dynamic_chunk = eqx.filter_jit(_run_chunk_dynamic)
+
+
+def _advance(integrator, model, params, state, dt, n, capacity, save=None):
+    """(state after n steps, records) on the host path: compiled once per capacity, whatever n and dt (both
+    traced; dt in the state's dtype, so a float32 run stays float32)."""
+    state, buf = _jit_dynamic_chunk(integrator, model, params, state, jnp.asarray(dt, state.t.dtype),
+                                    jnp.asarray(n, jnp.int32), capacity, save)
+    return state, jax.tree_util.tree_map(lambda b: b[:n], buf)
+
+
+class AbstractAdjoint(eqx.Module):
+    """A policy for the time loop. ``chunk_length`` picks the steps per compiled chunk; ``runner`` returns
+    ``run(integrator, model, params, state, dt, n) -> (state, records)`` for one chunk."""
+
+    def chunk_length(self, n_steps: int, chunk: int) -> int:
+        return chunk
+
+    def runner(self, traced: bool, capacity: int, save: SaveAt | None, meter=None) -> Callable:
+        """The chunk runner; ``meter`` (traced runs) is called from the graph as the steps go."""
+        raise NotImplementedError
+
+    @staticmethod
+    def _host_runner(capacity, save):
+        def run(integrator, model, params, state, dt, n):
+            return _advance(integrator, model, params, state, dt, n, capacity, save)
+
+        return run
+
+
+class Plain(AbstractAdjoint):
+    """Reverse mode straight through the scan: memory grows like the number of steps."""
+
+    def runner(self, traced, capacity, save, meter=None):
+        if not traced:
+            return self._host_runner(capacity, save)
+        return lambda integ, model, params, state, dt, n: _jit_chunk(integ, model, params, state, dt, n, save, meter)
+
+
+class Checkpointed(AbstractAdjoint):
+    """Reverse mode with each chunk under ``jax.checkpoint``: memory ~ chunks·state + chunk·residuals,
+    i.e. ~√steps when ``chunk ≈ √steps`` (the default when passed as ``adjoint="checkpointed"``)."""
+
+    chunk: int | None = eqx.field(static=True, default=None)
+
+    def chunk_length(self, n_steps, chunk):
+        return self.chunk or max(1, int(math.sqrt(n_steps)))
+
+    def runner(self, traced, capacity, save, meter=None):
+        if not traced:
+            return self._host_runner(capacity, save)
+        return lambda integ, model, params, state, dt, n: _jit_checkpointed_chunk(integ, model, params, state, dt,
+                                                                                  n, save, meter)
+
+
+ADJOINTS = {"plain": Plain, "checkpointed": Checkpointed}
+
+
+def get(adjoint) -> AbstractAdjoint:
+    """``adjoint`` as a policy object (None: ``Plain()``; "plain" / "checkpointed" by name)."""
+    if adjoint is None:
+        return Plain()
+    if isinstance(adjoint, str):
+        if adjoint not in ADJOINTS:
+            raise ValueError(f"adjoint = {adjoint!r} is not an adjoint; valid names are {sorted(ADJOINTS)} "
+                             "(or pass Plain() / Checkpointed(chunk))")
+        return ADJOINTS[adjoint]()
+    if not isinstance(adjoint, AbstractAdjoint):  # ValueError, as every bad input: the CLI reports it
+        raise ValueError(f"adjoint = {adjoint!r} is not an adjoint; pass Plain(), "  # noqa: TRY004
+                         "Checkpointed(chunk), 'plain' or 'checkpointed'")
+    return adjoint
+
+
+def make_step(scene, params, *, integrator="leapfrog", stabilization="adaptive", dtype=None):
+    """``(init, step)`` for a loop of your own (as jax-md's ``simulate.nve``): ``init()`` is the state at rest,
+    ``step(state, dt)`` the state one step later, health checks included (``state.status``). Both pure
+    and jittable; ``step.model`` is the built model (probe weights, neighbour grid) for reading fields.
+    Build them inside a differentiated function to differentiate with respect to ``params``."""
+    from . import integrators as _integrators
+    from . import stabilization as _stabilization
+    from .step import build_model, initial_state
+
+    integ = _integrators.get(integrator)
+    model = build_model(scene, params, _stabilization.get(stabilization))
+
+    def init():
+        return initial_state(model, params, dtype)
+
+    def step(state, dt):
+        return _checks.update_status(model, params, _one_step(integ, model, params, state, state, dt))
+
+    step.model = model
+    return init, step

@@ -1,0 +1,66 @@
+"""``SaveAt``: what a run records, and when (after diffrax's ``SaveAt``)."""
+
+from __future__ import annotations
+
+import numbers
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+
+
+class SaveAt(eqx.Module):
+    """What ``simulate`` records.
+
+    Arguments:
+        times: times [s] of the full snapshots (node and point fields; ``Result.snapshots``); None: the
+            scene's, and always the end time.
+        every: record the probes (and ``fn``) every this many steps, and at the last step.
+        fn: ``fn(model, params, state) -> pytree`` of arrays recorded beside the probes, in the graph, at
+            the same steps (``Result.saved``: each leaf with a leading time axis). It sees the state
+            after the step, so a reaction force (``otmjax.reaction_force``), the effective stress
+            (``lambda m, p, s: s.sigma``) or any function of them is recorded without restarts, and is
+            differentiable: a calibration loss can read it.
+
+    ``simulate(snapshot_times=..., record_every=...)`` are shorthands for ``SaveAt(times=..., every=...)``.
+    """
+
+    times: tuple | None = eqx.field(static=True, default=None)
+    every: int = eqx.field(static=True, default=1)
+    fn: Callable | None = eqx.field(static=True, default=None)
+
+    def __check_init__(self):
+        every = self.every
+        if isinstance(every, bool) or not (isinstance(every, numbers.Integral) and every >= 1):
+            raise ValueError(f"SaveAt(every={every!r}): every must be a whole number of steps >= 1")
+        if self.fn is not None and not callable(self.fn):
+            raise ValueError(f"SaveAt(fn={self.fn!r}): fn must be a function (model, params, state) -> pytree")
+
+
+def resolve(saveat, snapshot_times, record_every) -> SaveAt:
+    """The run's ``SaveAt`` from ``simulate``'s arguments (``saveat`` or its two shorthands, not both)."""
+    if saveat is None:
+        if isinstance(record_every, bool) or not (isinstance(record_every, numbers.Integral) and record_every >= 1):
+            raise ValueError(f"record_every = {record_every!r} must be a whole number of steps >= 1")
+        times = None if snapshot_times is None else tuple(float(t) for t in snapshot_times)
+        return SaveAt(times=times, every=int(record_every))
+    if not isinstance(saveat, SaveAt):
+        raise ValueError(f"saveat = {saveat!r} must be an otmjax.SaveAt")  # noqa: TRY004 (a bad input, as every other)
+    if snapshot_times is not None or record_every != 1:
+        raise ValueError("pass saveat=SaveAt(times=..., every=...) or snapshot_times= / record_every=, not both")
+    return saveat
+
+
+def check_fn(saveat: SaveAt, model, params, state) -> None:
+    """Evaluate ``saveat.fn`` abstractly on the first state: a function that fails, or returns something
+    other than arrays, is reported before the first step (ValueError naming it)."""
+    if saveat.fn is None:
+        return
+    name = getattr(saveat.fn, "__name__", repr(saveat.fn))
+    try:
+        out = jax.eval_shape(saveat.fn, model, params, state)
+    except Exception as err:  # any failure of user code: reported with its name, before the run
+        raise ValueError(f"SaveAt(fn={name}) fails on the initial state: {type(err).__name__}: {err}") from err
+    bad = [leaf for leaf in jax.tree_util.tree_leaves(out) if not isinstance(leaf, jax.ShapeDtypeStruct)]
+    if bad:
+        raise ValueError(f"SaveAt(fn={name}) must return a pytree of arrays; it returned {out!r}")

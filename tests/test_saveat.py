@@ -1,0 +1,76 @@
+"""``SaveAt``: a function of the state recorded in the run (reaction forces without restarts), its cadence,
+its gradient, and bad input refused before the first step."""
+
+import jax
+import numpy as np
+import pytest
+
+from otmjax import SaveAt, reaction_force, scenes, simulate
+from otmjax.stabilization import get as get_stabilization
+from otmjax.step import build_model
+from otmjax.sweep import traced_run
+
+# The coarse vertical cut (4 x 4 cells), the strip pushed down at dt = 1 ms: a scene with prescribed nodes.
+SCENE, PARAMS = scenes.get("vertical-cut", cells=4, strip=2.5, points_per_cell=1, snapshot_times=())
+DT = 1e-3
+
+
+def final_reaction(t_end, params=PARAMS):
+    """The reference as it was done before SaveAt: a run that ends at t_end, then the reaction of its final
+    state (benchmarks/scenes_2d.py ran such segments one after another)."""
+    res = simulate(SCENE, params, t_end=t_end, dt=DT)
+    return np.asarray(reaction_force(build_model(SCENE, params, get_stabilization(res.info["stabilization"])),
+                                     params, res.final))
+
+
+def test_the_reaction_is_recorded_at_every_record_step_as_separate_runs_give_it():
+    res = simulate(SCENE, PARAMS, t_end=0.1, dt=DT, saveat=SaveAt(every=10, fn=reaction_force))
+    saved = np.asarray(res.saved)
+    assert saved.shape == (10, 2) and len(res.times) == 10
+    np.testing.assert_allclose(np.asarray(res.times), DT * np.arange(10, 101, 10), rtol=1e-12)
+    assert saved[-1, 1] > 0  # the strip is pushed down: the soil pushes back up
+    for t_end, row in ((0.05, 4), (0.1, 9)):
+        # the same steps in the same compiled loop: equal to round-off (measured: bit for bit)
+        np.testing.assert_allclose(saved[row], final_reaction(t_end), rtol=1e-12, atol=1e-9 * abs(saved[-1, 1]))
+
+
+def test_the_saved_reaction_is_differentiable():
+    def saved_force(c):
+        res = traced_run(SCENE, PARAMS.replace(cohesion=c), t_end=0.05, dt=DT, saveat=SaveAt(fn=reaction_force))
+        return res.saved[-1, 1]
+
+    c0 = float(PARAMS.cohesion)
+    grad = float(jax.jit(jax.grad(saved_force))(c0))
+    h = 1e-5 * c0  # central differences: truncation ~1e-10 relative, rounding ~1e-16 |R| / h (test_plastic_gradients)
+    fd = (final_reaction(0.05, PARAMS.replace(cohesion=c0 + h))[1]
+          - final_reaction(0.05, PARAMS.replace(cohesion=c0 - h))[1]) / (2 * h)
+    assert abs(grad - fd) <= 1e-4 * abs(fd) + 1e-12, (grad, fd)
+
+
+def test_saveat_refuses_bad_input_before_the_first_step():
+    with pytest.raises(ValueError, match="every must be a whole number"):
+        SaveAt(every=0)
+    with pytest.raises(ValueError, match="fn must be a function"):
+        SaveAt(fn=3)
+    with pytest.raises(ValueError, match="not both"):
+        simulate(SCENE, PARAMS, t_end=0.01, dt=DT, saveat=SaveAt(), record_every=2)
+    with pytest.raises(ValueError, match=r"SaveAt\(fn=bad\) fails on the initial state: AttributeError"):
+        def bad(model, params, state):
+            return state.no_such_field
+
+        simulate(SCENE, PARAMS, t_end=0.01, dt=DT, saveat=SaveAt(fn=bad))
+
+
+def test_the_cli_writes_the_reaction_history_of_a_scene_with_prescribed_nodes(tmp_path):
+    # on the landed main the CLI rebuilt the model after the run to print the final reaction, and the file
+    # had no reaction at all
+    from otmjax import cli
+    from otmjax.io import read_h5
+
+    out = tmp_path / "cut.h5"
+    code = cli.main(["run", "vertical-cut", "--set", "cells=4", "--set", "strip=2.5", "--set", "points_per_cell=1",
+                     "--t-end", "0.05", "--dt", repr(DT), "--out", str(out), "--quiet"])
+    assert code == 0
+    back = read_h5(out)
+    assert back.saved["reaction"].shape == (len(back.time), 2)
+    np.testing.assert_allclose(back.saved["reaction"][-1], final_reaction(0.05), rtol=1e-12)
