@@ -47,6 +47,18 @@ def warn_run_length(n_steps: int, record_bytes: int, dt: float, warn_steps: int 
             "shortens dt; pass warn_steps=None to silence this"), stacklevel=4)
 
 
+def warn_predicted_wall(n_steps: int, done: int, elapsed: float, warn_steps: int | None) -> None:
+    """After a long run's first chunk (``done`` steps in ``elapsed`` s, compilation included): a
+    ``LongRunWarning`` with the wall time predicted from it, an upper bound (the next chunks compile
+    nothing)."""
+    if warn_steps is None or n_steps <= warn_steps or done >= n_steps or done <= 0:
+        return
+    warnings.warn(LongRunWarning(
+        f"predicted wall time from the first chunk ({done:,} steps in {format_duration(elapsed)}, compiling "
+        f"included): at most {format_duration(elapsed * n_steps / done)} for the {n_steps:,} steps; Ctrl-C stops "
+        "at the next chunk and keeps what was computed"), stacklevel=4)
+
+
 class Interrupts:
     """SIGINT / SIGTERM turned into a request to stop at the next chunk boundary; a second one aborts.
 

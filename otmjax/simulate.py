@@ -27,7 +27,7 @@ from .diagnose import diagnose
 from .io import Checkpoint
 from .params import Params
 from .params import validate as _validate_params
-from .runcontrol import Interrupts, warn_run_length
+from .runcontrol import Interrupts, warn_predicted_wall, warn_run_length
 from .scene import Scene
 from .state import State
 from .step import Model, build_model
@@ -209,7 +209,8 @@ def simulate(
             identical to an uninterrupted run.
         record_every: record the probes every this many steps (and at the last step): the records'
             memory is n_steps / record_every.
-        warn_steps: a ``LongRunWarning`` before the first step when the run has more steps (None: never).
+        warn_steps: a ``LongRunWarning`` before the first step when the run has more steps (None: never),
+            and another after the first chunk with the wall time predicted from it.
         catch_interrupts: Ctrl-C (SIGINT) or SIGTERM stops the run at the next chunk boundary and returns
             what was computed, ``info["interrupted"]`` set; a second one aborts (main thread, host runs).
         throw: raise ``SimulationDiverged`` if a check fails (under jit / grad / vmap: ``eqx.error_if`` on
@@ -257,6 +258,7 @@ class _Run(NamedTuple):
     traced: bool
     runner: Any
     meter: _progress.ProgressMeter
+    warn_steps: int | None
 
 
 def _plan(scene, params, t_end, dt, dt_factor, integrator, stabilization, save, chunk, adjoint, check_cfl,
@@ -299,7 +301,7 @@ def _plan(scene, params, t_end, dt, dt_factor, integrator, stabilization, save, 
     in_graph = meter if traced and meter.enabled else None  # traced runs call the meter from the graph
     return _Run(scene, params, model, integ, stab, save, state, t0, dt, dt_crit, dt_diff, n_steps,
                 max(1, min(int(chunk), n_steps)), capacity, snap_steps, traced,
-                adjoint.runner(traced, capacity, save, in_graph), meter)
+                adjoint.runner(traced, capacity, save, in_graph), meter, warn_steps)
 
 
 def _loop(run: _Run, stop) -> Result:
@@ -335,6 +337,8 @@ def _loop(run: _Run, stop) -> Result:
         if step in run.snap_steps:
             snapshots.append(_snapshot(run.model, state))
         meter.update(first_step + step)
+        if step == n:  # the first chunk: how long the whole run will take
+            warn_predicted_wall(n_steps, step, _time.perf_counter() - start, run.warn_steps)
         if stop.signal is not None and step < n_steps:
             interrupted = {"step": first_step + step, "t": float(state.t), "signal": stop.signal}
             report = (f"interrupted by {stop.signal} at step {first_step + step}, t = {float(state.t):.6g} s "

@@ -108,3 +108,14 @@ def test_an_unknown_adjoint_is_named():
     scene, params, dt = small()
     with pytest.raises(ValueError, match="adjoint = 'foo' is not an adjoint; valid names are"):
         otmjax.simulate(scene, params, t_end=10 * dt, adjoint="foo")
+
+
+def test_a_long_run_predicts_its_wall_time_from_the_first_chunk():
+    # the "predicted wall time from the first chunk": on the landed main only the step count was said
+    scene, params, dt = small()
+    with pytest.warns(LongRunWarning) as caught:
+        otmjax.simulate(scene, params, t_end=300 * dt, dt=dt, chunk=100, warn_steps=200)
+    messages = [str(w.message) for w in caught]
+    assert len(messages) == 2 and "300 steps" in messages[0]
+    assert "predicted wall time from the first chunk (100 steps in" in messages[1]
+    assert "for the 300 steps" in messages[1]
