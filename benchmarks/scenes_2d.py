@@ -27,8 +27,6 @@ from otmjax import scenes
 from otmjax.analytic import oscillation_measure
 from otmjax.plotting import _pyplot, depth_profile, draw_points
 from otmjax.scenes.wave_pulse import fast_wave_arrival
-from otmjax.stabilization import get as get_stabilization
-from otmjax.step import build_model, reaction_force
 
 ROOT = Path(__file__).parent
 FIGURES, RESULTS = ROOT / "figures", ROOT / "results"
@@ -220,25 +218,22 @@ def _pulse_figures(runs):
 
 # ---------------------------------------------------------------------------------------------- cut
 
-def run_in_segments(scene, params, *, t_end, segment, stabilization, dt, integrator="leapfrog"):
-    """Run to ``t_end`` in ``segment``-long continuations, recording the strip's reaction at each end."""
-    model = build_model(scene, params, get_stabilization(stabilization))
-    state, times, probes, snapshots, reactions = None, [], [], [], []
-    start, info = time.perf_counter(), None
-    for k in range(1, round(t_end / segment) + 1):
-        res = otmjax.simulate(scene, params, t_end=k * segment, dt=dt, integrator=integrator,
-                              stabilization=stabilization, chunk=500, initial_state=state)
-        times.append(np.asarray(res.times))
-        probes.append({n: {q: np.asarray(v) for q, v in rec.items()} for n, rec in res.probes.items()})
-        snapshots += [s for s in res.snapshots if not snapshots or s["t"] > snapshots[-1]["t"] + 0.5 * dt]
-        state, info = res.final, res.info
-        if info["diverged_at"] is not None:
-            break
-        reactions.append([float(res.final.t), *np.asarray(reaction_force(model, params, state)).tolist()])
-        print(f"  t = {float(state.t):.3f} s, reaction = {reactions[-1][1:]} N/m, "
-              f"{time.perf_counter() - start:.0f} s", flush=True)
-    merged = {n: {q: np.concatenate([p[n][q] for p in probes]) for q in probes[0][n]} for n in probes[0]}
-    return np.concatenate(times), merged, snapshots, np.array(reactions), info, time.perf_counter() - start
+def run_with_reactions(scene, params, *, t_end, segment, stabilization, dt, integrator="leapfrog"):
+    """Run to ``t_end`` recording the strip's reaction every ``segment`` seconds (``SaveAt(fn=...)``: before,
+    the run was cut into ``segment``-long continuations to compute it at each end) and a snapshot there."""
+    every = round(segment / dt)
+    ends = tuple(k * segment for k in range(1, round(t_end / segment) + 1))
+    save = otmjax.SaveAt(times=tuple(sorted(set(scene.snapshot_times) | set(ends))), every=every,
+                         fn=otmjax.reaction_force)
+    start = time.perf_counter()
+    res = otmjax.simulate(scene, params, t_end=t_end, dt=dt, integrator=integrator, stabilization=stabilization,
+                          chunk=500, saveat=save)
+    times, force = np.asarray(res.times), np.asarray(res.saved)
+    on_cadence = np.isclose(times / segment, np.round(times / segment), rtol=0, atol=0.25 * dt / segment)
+    reactions = np.column_stack([times, force])[on_cadence]  # a diverged run's last record is off the cadence
+    for row in reactions:
+        print(f"  t = {row[0]:.3f} s, reaction = {row[1:].tolist()} N/m", flush=True)
+    return times, res.probes, res.snapshots, reactions, res.info, time.perf_counter() - start
 
 
 CUT_RUNS = (("leapfrog", "projection"), ("leapfrog", "none"), ("predictor-corrector", "none"),
@@ -249,7 +244,7 @@ def cut(t_end=10.0, segment=1.0):
     rows, runs = [], []
     for integ, stab in CUT_RUNS:
         scene, params = scenes.get("vertical-cut")
-        times, _, snapshots, reactions, info, wall = run_in_segments(
+        times, _, snapshots, reactions, info, wall = run_with_reactions(
             scene, params, t_end=t_end, segment=segment, stabilization=stab, dt=1e-3, integrator=integ)
         good = [s for s in snapshots if np.all(np.isfinite(s["nodes_pw"]))]
         row = {"integrator": integ, "stabilization": stab, "tau0": float(params.tau0), "dt": info["dt"],

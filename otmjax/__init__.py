@@ -15,6 +15,7 @@ from .params import Params as Params
 from .saveat import SaveAt as SaveAt
 from .scene import Scene as Scene
 from .simulate import Result as Result
+from .simulate import SimulationDiverged as SimulationDiverged
 from .simulate import simulate as simulate
 from .stabilization import Stabilization as Stabilization
 from .state import State as State
