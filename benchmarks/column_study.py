@@ -25,7 +25,7 @@ import numpy as np
 
 import otmjax
 from otmjax import scenes
-from otmjax.plotting import depth_profile
+from otmjax.plotting import depth_profile, field_profile
 
 OUT = Path(__file__).parent / "results"
 SNAPS = (0.05, 0.5, 2.0, 7.5)
@@ -40,7 +40,9 @@ def run_column(integrator, stabilization, tau0, cfl, t_end=7.5, **overrides):
     row = {"integrator": integrator, "stabilization": stabilization, "tau0": tau0, "cfl": cfl,
            "wall_s": wall, "n_steps": res.info["n_steps"], "diverged_at": res.info["diverged_at"],
            "report": res.info["report"], "snapshots": [scenes.profile_metrics(scene, params, s) for s in res.snapshots]}
-    row["profiles"] = [[depth_profile(scene, s)[0].tolist(), depth_profile(scene, s)[1].tolist()] for s in res.snapshots]
+    # the pw field at the centre-line nodes' depths (what probes read), not the nodal LME coefficients
+    profiles = [field_profile(scene, params, s, depth_profile(scene, s)[0]) for s in res.snapshots]
+    row["profiles"] = [[depth.tolist(), pw.tolist()] for depth, pw in profiles]
     return row
 
 
