@@ -35,7 +35,7 @@ def test_a_host_run_updates_the_meter_at_every_chunk_and_at_the_end():
     assert meter.steps == [*range(100, n, 100), n] and meter.closed == 1
 
 
-@pytest.mark.parametrize("transform", ["jit", "grad", "vmap"])
+@pytest.mark.parametrize("transform", ["jit", "vmap"])  # grad: test_robust.py::test_grad_with_progress
 def test_a_traced_run_updates_the_meter_from_the_graph_and_gives_the_same_numbers(transform):
     dt = otmjax.simulate(SCENE, PARAMS, t_end=T_END, snapshot_times=()).info["dt"]
     n = round(T_END / dt)
@@ -45,12 +45,12 @@ def test_a_traced_run_updates_the_meter_from_the_graph_and_gives_the_same_number
 
     meter = Log(every=100)
     k = np.array([1e-5, 2e-5]) if transform == "vmap" else float(PARAMS.k)
-    wrap = {"jit": lambda f: f, "grad": jax.grad, "vmap": jax.vmap}[transform]
+    wrap = {"jit": lambda f: f, "vmap": jax.vmap}[transform]
     with_meter = jax.jit(wrap(lambda k: pw_end(k, meter)))(k)
     assert meter.steps == [*range(100, n, 100), n]  # under vmap once per step reached, not per member
-    # forward: bit for bit, the same arithmetic; reverse: the nested scans sum the cotangents in another
-    # order (measured 1.0e-15 relative)
-    np.testing.assert_allclose(with_meter, jax.jit(wrap(pw_end))(k), rtol=1e-13 if transform == "grad" else 0)
+    # bit for bit: the same arithmetic (reverse mode sums the nested scans' cotangents in another order:
+    # 1.0e-15 relative, measured)
+    np.testing.assert_array_equal(with_meter, jax.jit(wrap(pw_end))(k))
 
 
 def test_the_text_meter_prints_an_eta_and_ends_its_line():
