@@ -12,6 +12,7 @@ import numpy as np
 from ..params import field_names
 from ..scene import Scene
 from .column import column, consolidation, profile_metrics, terzaghi, terzaghi_reference
+from .mesh import MeshLayout, from_mesh, mesh_layout
 from .strip_footing import footing, strip_footing
 from .vertical_cut import cut, vertical_cut
 from .wave_pulse import pulse, wave_pulse
@@ -111,12 +112,15 @@ def describe(name: str) -> str:
 __all__ = [
     "LAYOUTS",
     "SCENES",
+    "MeshLayout",
     "column",
     "consolidation",
     "cut",
     "describe",
     "footing",
+    "from_mesh",
     "get",
+    "mesh_layout",
     "names",
     "options",
     "profile_metrics",

@@ -1,0 +1,211 @@
+"""Scenes from meshes (issue 16, part 1): a triangulation (2-D) or tetrahedralization (3-D) read with
+``meshio`` becomes nodes (the vertices), one material point per cell (its barycentre, its area or volume),
+named regions (cells) and boundaries (facets), and the boundary integrals ∮ N_a n dΓ from the boundary
+facets: never by hand."""
+
+from __future__ import annotations
+
+import math
+from itertools import combinations
+from typing import NamedTuple
+
+import numpy as np
+
+from ..loads import Ramp
+from ..scene import Scene
+
+CELLS = {2: "triangle", 3: "tetra"}  # meshio cell types of the bodies
+FACETS = {2: "line", 3: "triangle"}  # and of their boundaries
+
+
+class MeshLayout(NamedTuple):
+    """A mesh as otmjax reads it (numpy, SI units).
+
+    ``nodes (Nn, d)``; ``points (P, d)`` cell barycentres; ``volumes (P,)`` cell areas (2-D) or volumes;
+    ``point_spacing (P,)`` the median edge length of each cell (LME β = γ/h², the CFL bound);
+    ``boundary (Nn, d)`` ∮ N_a n dΓ over the whole boundary, lumped (each facet's measure × its outward
+    normal shared equally by its vertices: the trapezoid rule on straight sides); ``regions`` {name: (P,)
+    bool} from named cell groups; ``facets`` {name: (F, d) vertex indices} of named boundary facets,
+    oriented outward (``normals`` {name: (F, d)} their measure-weighted outward normals).
+    """
+
+    nodes: np.ndarray
+    points: np.ndarray
+    volumes: np.ndarray
+    point_spacing: np.ndarray
+    boundary: np.ndarray
+    regions: dict
+    facets: dict
+    normals: dict
+
+    @property
+    def dim(self) -> int:
+        return self.nodes.shape[1]
+
+    def _facets(self, name: str):
+        if name not in self.facets:
+            raise ValueError(f"the mesh has no boundary named {name!r}; its named boundaries are "
+                             f"{sorted(self.facets)}")
+        return self.facets[name], self.normals[name]
+
+    def nodes_on(self, name: str) -> np.ndarray:
+        """(Nn,) mask of the nodes of the named boundary."""
+        facets, _ = self._facets(name)
+        mask = np.zeros(len(self.nodes), bool)
+        mask[facets.ravel()] = True
+        return mask
+
+    def integral(self, name: str) -> np.ndarray:
+        """(Nn, d) ∮ N_a n dΓ over the named boundary, lumped as ``boundary``."""
+        facets, normals = self._facets(name)
+        out = np.zeros_like(self.nodes)
+        np.add.at(out, facets, np.repeat(normals[:, None, :] / facets.shape[1], facets.shape[1], axis=1))
+        return out
+
+
+def _read(mesh):
+    if isinstance(mesh, (str, bytes)) or hasattr(mesh, "__fspath__"):
+        try:
+            import meshio
+        except ImportError:
+            raise ImportError("reading a mesh file needs meshio: pip install 'otmjax[mesh]'") from None
+        return meshio.read(mesh)
+    return mesh
+
+
+def _dimension(mesh) -> int:
+    types = {block.type for block in mesh.cells}
+    if "tetra" in types:
+        return 3
+    if "triangle" in types:
+        return 2
+    raise ValueError(f"the mesh has no triangles or tetrahedra (its cells: {sorted(types)}); otmjax reads "
+                     "linear triangles (2-D) and tetrahedra (3-D)")
+
+
+def _named_blocks(mesh, cell_type: str) -> dict:
+    """{name: (n, k) vertex indices} of the cells of ``cell_type`` in each named group: gmsh physical groups
+    (field_data + cell_data "gmsh:physical"), else meshio's cell_sets (Abaqus, Exodus, ...)."""
+    out = {}
+    tags = mesh.cell_data.get("gmsh:physical")
+    if tags is not None and mesh.field_data:
+        names = {int(tag): name for name, (tag, _) in ((n, v[:2]) for n, v in mesh.field_data.items())}
+        for block, block_tags in zip(mesh.cells, tags, strict=True):
+            if block.type != cell_type:
+                continue
+            for tag in np.unique(block_tags):
+                if int(tag) in names:
+                    out.setdefault(names[int(tag)], []).append(block.data[block_tags == tag])
+    elif mesh.cell_sets:
+        for name, per_block in mesh.cell_sets.items():
+            for block, index in zip(mesh.cells, per_block, strict=True):
+                if block.type == cell_type and index is not None and len(index):
+                    out.setdefault(name, []).append(block.data[np.asarray(index)])
+    return {name: np.concatenate(parts) for name, parts in out.items()}
+
+
+def _measure_and_normal(x, facet, inside):
+    """(measure, unit normal pointing away from ``inside``) of a facet with vertex positions ``x``."""
+    if x.shape[0] == 2:  # a segment in 2-D
+        t = x[1] - x[0]
+        n = np.array([t[1], -t[0]])
+    else:  # a triangle in 3-D
+        n = 0.5 * np.cross(x[1] - x[0], x[2] - x[0])
+    measure = float(np.linalg.norm(n))
+    if measure <= 0:
+        raise ValueError(f"boundary facet {facet.tolist()} has zero measure (repeated or collinear vertices)")
+    n = n / measure
+    return measure, (n if np.dot(n, x.mean(axis=0) - inside) > 0 else -n)
+
+
+def mesh_layout(mesh) -> MeshLayout:
+    """The ``MeshLayout`` of a ``meshio.Mesh`` or a mesh file (gmsh ``.msh``, VTK, Abaqus, ...): linear
+    triangles in 2-D (z = 0 dropped) or tetrahedra in 3-D; named regions and boundaries from the
+    mesh's physical groups or cell sets."""
+    mesh = _read(mesh)
+    d = _dimension(mesh)
+    nodes = np.asarray(mesh.points, float)
+    if d == 2 and nodes.shape[1] == 3:
+        if np.any(np.abs(nodes[:, 2]) > 1e-12 * max(1.0, np.ptp(nodes[:, :2]))):
+            raise ValueError("a triangle mesh with z != 0: otmjax's 2-D scenes lie in the x-y plane")
+        nodes = nodes[:, :2]
+    cells = np.concatenate([b.data for b in mesh.cells if b.type == CELLS[d]]).astype(np.int64)
+    x = nodes[cells]  # (P, d + 1, d)
+    volumes = np.abs(np.linalg.det(x[:, 1:] - x[:, :1])) / math.factorial(d)  # area or volume
+    if np.any(volumes <= 0):
+        bad = int(np.argmin(volumes))
+        raise ValueError(f"cell {bad} (vertices {cells[bad].tolist()}) has zero area/volume: a degenerate mesh")
+    lengths = np.stack([np.linalg.norm(x[:, i] - x[:, j], axis=-1) for i, j in combinations(range(d + 1), 2)], -1)
+    spacing = np.median(lengths, axis=1)
+    points = x.mean(axis=1)
+
+    # the boundary: facets of exactly one cell, each with its owner's barycentre to orient it outward
+    owner = {}
+    for c, cell in enumerate(cells):
+        for face in combinations(cell.tolist(), d):
+            key = tuple(sorted(face))
+            owner[key] = None if key in owner else c
+    outer = {key: c for key, c in owner.items() if c is not None}
+    boundary = np.zeros_like(nodes)
+    oriented = {}
+    for key, c in outer.items():
+        face = np.asarray(key)
+        measure, n = _measure_and_normal(nodes[face], face, points[c])
+        oriented[key] = measure * n
+        boundary[face] += measure * n / d
+
+    facets, normals = {}, {}
+    for name, faces in _named_blocks(mesh, FACETS[d]).items():
+        keys = [tuple(sorted(f.tolist())) for f in faces]
+        inside = [k for k in keys if k not in outer]
+        if inside:
+            raise ValueError(f"boundary {name!r} names {len(inside)} facet(s) that are not on the mesh's boundary "
+                             f"(e.g. nodes {list(inside[0])})")
+        facets[name] = np.asarray(keys, np.int64)
+        normals[name] = np.asarray([oriented[k] for k in keys])
+    regions = {}
+    index = {tuple(sorted(c.tolist())): i for i, c in enumerate(cells)}
+    for name, group in _named_blocks(mesh, CELLS[d]).items():
+        mask = np.zeros(len(cells), bool)
+        mask[[index[tuple(sorted(c.tolist()))] for c in group]] = True
+        regions[name] = mask
+    return MeshLayout(nodes, points, volumes, spacing, boundary, regions, facets, normals)
+
+
+_AXES = {"x": 0, "y": 1, "z": 2}
+RAMP_1S = Ramp(1.0)  # the Scene's default load history
+
+
+def from_mesh(mesh, *, name: str = "mesh", fixed=None, drained=(), pressure=None, material=None,
+              load_history=RAMP_1S, probes=(), t_end: float = 1.0, **scene_options) -> Scene:
+    """A ``Scene`` on a mesh (a ``meshio.Mesh``, a mesh file or a ``MeshLayout``), conditions by boundary name.
+
+    Arguments:
+        fixed: {boundary: components}, components a string of axes ("x", "y", "xy", "xyz").
+        drained: boundaries with pw = 0 (the others are impermeable).
+        pressure: {boundary: factor}: a pressure factor × ``params.load`` × ``load_history(t)`` pushing on
+            the boundary (positive: compression), as the nodal forces -factor ∮ N n dΓ.
+        probes: ((name, position), ...) in the initial configuration.
+    The remaining options go to ``Scene`` (remap_every, neighbor_every, snapshot_times, gravity, ...).
+    """
+    from ..materials import EhlersEipper
+
+    lay = mesh if isinstance(mesh, MeshLayout) else mesh_layout(mesh)
+    d = lay.dim
+    fixed_mask = np.zeros_like(lay.nodes, bool)
+    for boundary, components in (fixed or {}).items():
+        axes = [_AXES.get(c) for c in components]
+        if not components or any(a is None or a >= d for a in axes):
+            raise ValueError(f"fixed[{boundary!r}] = {components!r}: name the components to fix with "
+                             f"{'xyz'[:d]!r} letters, e.g. 'x' or '{'xyz'[:d]}'")
+        fixed_mask[np.ix_(lay.nodes_on(boundary), axes)] = True
+    drained_mask = np.zeros(len(lay.nodes), bool)
+    for boundary in ((drained,) if isinstance(drained, str) else drained):
+        drained_mask |= lay.nodes_on(boundary)
+    traction = np.zeros_like(lay.nodes)
+    for boundary, factor in (pressure or {}).items():
+        traction -= float(factor) * lay.integral(boundary)
+    return Scene(name=name, nodes=lay.nodes, points=lay.points, volumes=lay.volumes, point_spacing=lay.point_spacing,
+                 fixed=fixed_mask, drained=drained_mask, traction=traction, boundary=lay.boundary,
+                 material=material or EhlersEipper(), load_history=load_history, probes=tuple(probes),
+                 t_end=t_end, **scene_options)

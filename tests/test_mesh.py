@@ -1,0 +1,137 @@
+"""Scenes from meshes: the layout and boundary integrals of a triangulation, named groups, a file round
+trip, and Terzaghi consolidation on a triangle mesh."""
+
+import jax
+import numpy as np
+import pytest
+
+meshio = pytest.importorskip("meshio")
+
+import otmjax
+from otmjax.loads import Ramp
+from otmjax.scenes import (
+    from_mesh,
+    mesh_layout,
+    terzaghi_reference,
+)
+from otmjax.scenes._box import box
+from otmjax.scenes.column import terzaghi_params
+
+
+def rectangle_mesh(width, height, h, jitter=0.0, seed=0):
+    """A width x height rectangle of h x h squares, each cut into two triangles, with the four sides as
+    gmsh physical lines ("left", "right", "base", "top") and the body as the surface "soil"; ``jitter``
+    moves the interior vertices by up to jitter x h (an irregular mesh with the same boundary)."""
+    nx, ny = round(width / h), round(height / h)
+    xs, ys = np.linspace(0, width, nx + 1), np.linspace(0, height, ny + 1)
+    X, Y = np.meshgrid(xs, ys, indexing="xy")
+    pts = np.stack([X.ravel(), Y.ravel()], axis=1)
+    interior = (pts[:, 0] > 0) & (pts[:, 0] < width) & (pts[:, 1] > 0) & (pts[:, 1] < height)
+    pts[interior] += jitter * h * np.random.default_rng(seed).uniform(-1, 1, (int(interior.sum()), 2))
+    idx = lambda i, j: j * (nx + 1) + i
+    tris = []
+    for j in range(ny):
+        for i in range(nx):
+            a, b, c, d = idx(i, j), idx(i + 1, j), idx(i + 1, j + 1), idx(i, j + 1)
+            tris += [[a, b, c], [a, c, d]]
+    sides = {"base": [[idx(i, 0), idx(i + 1, 0)] for i in range(nx)],
+             "top": [[idx(i, ny), idx(i + 1, ny)] for i in range(nx)],
+             "left": [[idx(0, j), idx(0, j + 1)] for j in range(ny)],
+             "right": [[idx(nx, j), idx(nx, j + 1)] for j in range(ny)]}
+    tags = {"base": 1, "top": 2, "left": 3, "right": 4, "soil": 10}
+    lines = np.array([e for name in sides for e in sides[name]])
+    line_tags = np.array([tags[name] for name in sides for _ in sides[name]])
+    field_data = {name: np.array([tag, 2 if name == "soil" else 1]) for name, tag in tags.items()}
+    points3 = np.column_stack([pts, np.zeros(len(pts))])
+    return meshio.Mesh(points3, [("line", lines), ("triangle", np.array(tris))],
+                       cell_data={"gmsh:physical": [line_tags, np.full(len(tris), 10)],
+                                  "gmsh:geometrical": [line_tags, np.full(len(tris), 10)]},
+                       field_data=field_data)
+
+
+def test_the_boundary_integrals_of_a_triangulated_box_are_the_box_builders():
+    lay = mesh_layout(rectangle_mesh(1.0, 2.0, 0.25))
+    ref = box(1.0, 2.0, 0.25)
+    order = np.lexsort((lay.nodes[:, 0], lay.nodes[:, 1]))
+    ref_order = np.lexsort((ref.nodes[:, 0], ref.nodes[:, 1]))
+    np.testing.assert_allclose(lay.nodes[order], ref.nodes[ref_order], atol=1e-15)
+    # the same lumped ∮ N n dΓ: the trapezoid rule on each side, by hand in box(), from facets here
+    np.testing.assert_allclose(lay.boundary[order], ref.boundary[ref_order], atol=1e-14)
+    assert lay.volumes.sum() == pytest.approx(2.0, rel=1e-14) and len(lay.points) == 2 * len(ref.points)
+    np.testing.assert_allclose(lay.point_spacing, 0.25, rtol=1e-14)  # the median edge of a half square: h
+    assert set(lay.facets) == {"base", "top", "left", "right"} and lay.regions["soil"].all()
+    np.testing.assert_allclose(lay.integral("top").sum(axis=0), [0.0, 1.0], atol=1e-14)  # outward, |top| = 1 m
+
+
+def test_the_boundary_integrals_obey_the_divergence_theorem_on_an_irregular_mesh():
+    # ∮ n dΓ = 0 and ∮ x ⊗ n dΓ = V I, which the lumped rule gets exactly for straight facets
+    lay = mesh_layout(rectangle_mesh(1.5, 1.0, 0.25, jitter=0.3))
+    np.testing.assert_allclose(lay.boundary.sum(axis=0), 0.0, atol=1e-14)
+    np.testing.assert_allclose(lay.nodes.T @ lay.boundary, lay.volumes.sum() * np.eye(2), atol=1e-14)
+    assert lay.volumes.sum() == pytest.approx(1.5, rel=1e-13)
+
+
+def test_a_mesh_file_reads_back_with_its_names(tmp_path):
+    path = tmp_path / "box.msh"
+    meshio.write(path, rectangle_mesh(1.0, 2.0, 0.25), file_format="gmsh22", binary=False)
+    direct, read = mesh_layout(rectangle_mesh(1.0, 2.0, 0.25)), mesh_layout(path)
+    np.testing.assert_allclose(read.boundary, direct.boundary, atol=1e-14)
+    assert set(read.facets) == set(direct.facets) and set(read.regions) == {"soil"}
+
+
+def test_bad_meshes_and_names_are_refused_with_the_name():
+    mesh = rectangle_mesh(1.0, 1.0, 0.5)
+    with pytest.raises(ValueError, match=r"no boundary named 'tpo'; its named boundaries are \['base', 'left'"):
+        from_mesh(mesh, drained=("tpo",))
+    with pytest.raises(ValueError, match="fixed\\['base'\\] = 'q'"):
+        from_mesh(mesh, fixed={"base": "q"})
+    lines_only = meshio.Mesh(mesh.points, [("line", np.array([[0, 1]]))])
+    with pytest.raises(ValueError, match="no triangles or tetrahedra"):
+        mesh_layout(lines_only)
+
+
+def test_terzaghi_consolidation_on_a_triangle_mesh():
+    # the D.1 set on a 4 m column of triangles (two points per 0.25 m square), pw at the points near the
+    # centre line against the analytic ramp solution at T_v = 0.3; the D.1 bar is 0.5 % L2 (the box column's
+    # nodal profile on the 10 m set: 0.37 %, README)
+    jax.config.update("jax_enable_x64", True)
+    params = terzaghi_params()
+    c_v = otmjax.analytic.consolidation_coefficient(*(float(getattr(params, k)) for k in ("E", "nu", "n0", "Kw", "k", "rho_w")))
+    height, width = 4.0, 0.5
+    t_end = round(0.3 * height**2 / c_v, 3)
+    scene = from_mesh(rectangle_mesh(width, height, 0.25), name="mesh-column", fixed={"left": "x", "right": "x", "base": "y"},
+                      drained=("top",), pressure={"top": 1.0}, load_history=Ramp(2.0), t_end=t_end,
+                      remap_every=20, neighbor_every=5, capacity_slack=1.1)
+    res = otmjax.simulate(scene, params, snapshot_times=())
+    snap = res.snapshots[-1]
+    centre = np.abs(scene.points[:, 0] - 0.25) < 0.2  # points near the centre line
+    depth = height - scene.points[centre, 1]
+    pw = snap["points_pw"][centre]
+    ref = terzaghi_reference(scene, params, depth, snap["t"])
+    err = float(np.linalg.norm(pw - ref) / np.linalg.norm(ref))
+    assert res.info["diverged_at"] is None and err < 5e-3, err  # measured 5.8e-4 (3,756 steps)
+
+
+def test_a_tetrahedral_mesh_gives_a_3d_layout_with_exact_boundary_integrals():
+    # a 2 x 1 x 1 block of unit cubes, each cut into the 6 Kuhn tetrahedra (no named groups: the boundary
+    # is found from the facets of one cell only)
+    nx, ny, nz = 2, 1, 1
+    grid = np.stack(np.meshgrid(np.arange(nx + 1), np.arange(ny + 1), np.arange(nz + 1), indexing="ij"), -1)
+    pts = grid.reshape(-1, 3).astype(float)
+    idx = lambda i, j, k: (i * (ny + 1) + j) * (nz + 1) + k  # noqa: E731
+    tets = []
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                corner = lambda a, b, c: idx(i + a, j + b, k + c)  # noqa: E731
+                for path in ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)):
+                    v, tet = [0, 0, 0], [corner(0, 0, 0)]
+                    for axis in path:
+                        v[axis] = 1
+                        tet.append(corner(*v))
+                    tets.append(tet)
+    lay = mesh_layout(meshio.Mesh(pts, [("tetra", np.array(tets))]))
+    assert lay.dim == 3 and len(lay.points) == 12
+    assert lay.volumes.sum() == pytest.approx(2.0, rel=1e-14)
+    np.testing.assert_allclose(lay.boundary.sum(axis=0), 0.0, atol=1e-14)
+    np.testing.assert_allclose(lay.nodes.T @ lay.boundary, 2.0 * np.eye(3), atol=1e-14)
