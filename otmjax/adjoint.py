@@ -64,9 +64,12 @@ def _run_chunk(integrator, model, params, state, dt, n, save=None, meter=None):
         s = _one_step(integrator, model, params, s, state, dt)
         return s, record(model, params, s, save)
 
-    every = 0 if meter is None else min(n, meter.every or max(1, n // 100))
+    every = 0 if meter is None else meter.every or max(1, getattr(meter, "n_steps", n) // 100)
     if not every or every >= n:
-        return _checked(model, params, jax.lax.scan(body, state, None, length=n))
+        out = _checked(model, params, jax.lax.scan(body, state, None, length=n))
+        if meter is not None:  # at least at the chunk's end
+            jax.debug.callback(meter.from_graph, out[0].step)
+        return out
 
     def block(s, _):
         s, rec = jax.lax.scan(body, s, None, length=every)

@@ -23,6 +23,8 @@ def diagnose(integ, model, params, chunk_start, state, rec, failure, step0, dt, 
         failure, k, bad, last_good = found
         diverged_at = {"step": step0 + k, "t": float(rec[0][k - 1])}  # the chunk's clock (the replay's differs by round-off)
         state = bad
+    if found is None and int(state.status):  # the graph saw which check failed first; the host only the end
+        failure = _checks.Failure(_checks.check_name(state.status), failure.message, failure.where)
     diverged_at.update(check=failure.check, **failure.where)
     report = (f"diverged at step {diverged_at['step']}, t = {diverged_at['t']:.6g} s: "
               f"{failure.check} check failed: {failure.message}")

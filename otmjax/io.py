@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import __version__
+from .saveat import leaf_names
 
 
 class OutputPathError(ValueError):
@@ -101,8 +102,9 @@ def _write_h5(path, result, params, scene) -> None:
             g = f.create_group(f"probes/{name}")
             g["pw"] = np.asarray(rec["pw"])
             g["u"] = np.asarray(rec["u"])
-        for key, leaf in jax.tree_util.tree_flatten_with_path(getattr(result, "saved", ()))[0]:
-            f[f"saved/{_leaf_name(key)}"] = np.asarray(leaf)  # SaveAt(fn=...): one row per /time
+        saved = getattr(result, "saved", ())
+        for key, leaf in zip(leaf_names(saved), jax.tree_util.tree_leaves(saved), strict=True):
+            f[f"saved/{key}"] = np.asarray(leaf)  # SaveAt(fn=...): one row per /time
         for i, snap in enumerate(result.snapshots):
             for where in ("nodes", "points"):  # vertex ids for write_xdmf, which then only reads this file
                 ids = f"xdmf/polyvertex_{len(snap[where + '_x'])}"
@@ -114,12 +116,6 @@ def _write_h5(path, result, params, scene) -> None:
                 if key != "t":
                     where, what = key.split("_", 1)
                     g[f"{where}/{what}"] = value
-
-
-def _leaf_name(path) -> str:
-    """A pytree path as an HDF5 name: ``{"reaction": x}`` -> ``reaction``, ``(a, b)`` -> ``0``, ``1``."""
-    parts = [str(getattr(k, "key", getattr(k, "idx", getattr(k, "name", k)))) for k in path]
-    return "/".join(parts) or "value"
 
 
 @dataclass

@@ -55,6 +55,8 @@ class TextProgress(ProgressMeter):
     """Steps, simulated time, steps/s and a human ETA on one stderr line, at most once per ``interval`` s."""
 
     def __init__(self, interval: float = 1.0, every: int | None = None, stream=None):
+        if every is not None and (isinstance(every, bool) or not isinstance(every, int) or every < 1):
+            raise ValueError(f"TextProgress(every={every!r}): every must be a whole number of steps >= 1, or None")
         self.interval, self.every, self.stream = interval, every, stream
 
     def start(self, first_step, n_steps, t0, dt):

@@ -25,7 +25,7 @@ class SaveAt(eqx.Module):
     ``simulate(snapshot_times=..., record_every=...)`` are shorthands for ``SaveAt(times=..., every=...)``.
     """
 
-    times: tuple | None = eqx.field(static=True, default=None)
+    times: tuple | None = eqx.field(static=True, default=None, converter=lambda t: t if t is None else tuple(float(x) for x in t))
     every: int = eqx.field(static=True, default=1)
     fn: Callable | None = eqx.field(static=True, default=None)
 
@@ -51,6 +51,16 @@ def resolve(saveat, snapshot_times, record_every) -> SaveAt:
     return saveat
 
 
+def leaf_names(tree) -> list[str]:
+    """The names of a pytree's leaves as HDF5 paths: ``{"reaction": x}`` -> ``reaction``, a bare array ->
+    ``value``, tuples by index (``0``, ``1``)."""
+    names = []
+    for path, _ in jax.tree_util.tree_flatten_with_path(tree)[0]:
+        parts = [str(getattr(k, "key", getattr(k, "idx", getattr(k, "name", k)))) for k in path]
+        names.append("/".join(parts) or "value")
+    return names
+
+
 def check_fn(saveat: SaveAt, model, params, state) -> None:
     """Evaluate ``saveat.fn`` abstractly on the first state: a function that fails, or returns something
     other than arrays, is reported before the first step (ValueError naming it)."""
@@ -64,3 +74,7 @@ def check_fn(saveat: SaveAt, model, params, state) -> None:
     bad = [leaf for leaf in jax.tree_util.tree_leaves(out) if not isinstance(leaf, jax.ShapeDtypeStruct)]
     if bad:
         raise ValueError(f"SaveAt(fn={name}) must return a pytree of arrays; it returned {out!r}")
+    names = leaf_names(out)
+    clash = sorted({n for n in names if names.count(n) > 1 or not n.strip("/") or "//" in n})
+    if clash:  # they name the /saved datasets of the HDF5 file
+        raise ValueError(f"SaveAt(fn={name}) returns leaves whose names clash or are empty as HDF5 paths: {clash}")

@@ -80,13 +80,14 @@ def _status_report(s: State) -> str:
 
 
 def _throw_in_graph(res: Result) -> Result:
-    """``res`` with its records guarded by ``eqx.error_if``: using them raises if a check failed."""
+    """``res`` with its records (times, probes, saved) guarded by ``eqx.error_if``: using any of them raises
+    if a check failed (an unused guard is dead code to XLA, so each record carries one)."""
     msgs = [f"otmjax: the run diverged: the {name} check failed (at step Result.final.failed_step; "
             "simulate(..., throw=False) returns the run to look at)" for name in _checks.CHECKS]
     failed = res.final.status != 0
     index = jnp.maximum(res.final.status - 1, 0)
-    times = eqx.branched_error_if(res.times, failed, index, msgs)
-    return eqx.tree_at(lambda r: r.times, res, times)
+    guarded = eqx.branched_error_if((res.times, res.probes, res.saved), failed, index, msgs)
+    return eqx.tree_at(lambda r: (r.times, r.probes, r.saved), res, guarded)
 
 
 def _snapshot(model, s: State) -> dict:
@@ -286,6 +287,10 @@ def _plan(scene, params, t_end, dt, dt_factor, integrator, stabilization, save, 
         _check_resume(model, params, initial_state)
         state = initial_state
     _saveat.check_fn(save, model, params, state)
+    if not traced:  # a first state that fails a check (a point outside the nodes, ...) would fail at step 0
+        failure = _checks.host_check(model, params, state)
+        if failure is not None:
+            raise ValueError(f"the initial state fails the {failure.check} check: {failure.message}")
     dt, dt_crit, dt_diff = choose_time_step(model, params, state, dt, dt_factor, check_cfl)
     n_steps = max(1, math.ceil((t_end - t0) / dt - 1e-9))
     if abs(n_steps * dt - (t_end - t0)) > 1e-9 * (t_end - t0):  # keep a dt that already fits: restarts match
@@ -301,7 +306,7 @@ def _plan(scene, params, t_end, dt, dt_factor, integrator, stabilization, save, 
     in_graph = meter if traced and meter.enabled else None  # traced runs call the meter from the graph
     return _Run(scene, params, model, integ, stab, save, state, t0, dt, dt_crit, dt_diff, n_steps,
                 max(1, min(int(chunk), n_steps)), capacity, snap_steps, traced,
-                adjoint.runner(traced, capacity, save, in_graph), meter, warn_steps)
+                adjoint.runner(traced, capacity, _saveat.SaveAt(fn=save.fn), in_graph), meter, warn_steps)
 
 
 def _loop(run: _Run, stop) -> Result:

@@ -118,12 +118,12 @@ def test_a_tetrahedral_mesh_gives_a_3d_layout_with_exact_boundary_integrals():
     nx, ny, nz = 2, 1, 1
     grid = np.stack(np.meshgrid(np.arange(nx + 1), np.arange(ny + 1), np.arange(nz + 1), indexing="ij"), -1)
     pts = grid.reshape(-1, 3).astype(float)
-    idx = lambda i, j, k: (i * (ny + 1) + j) * (nz + 1) + k  # noqa: E731
+    idx = lambda i, j, k: (i * (ny + 1) + j) * (nz + 1) + k
     tets = []
     for i in range(nx):
         for j in range(ny):
             for k in range(nz):
-                corner = lambda a, b, c: idx(i + a, j + b, k + c)  # noqa: E731
+                corner = lambda a, b, c, i=i, j=j, k=k: idx(i + a, j + b, k + c)
                 for path in ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)):
                     v, tet = [0, 0, 0], [corner(0, 0, 0)]
                     for axis in path:
@@ -135,3 +135,33 @@ def test_a_tetrahedral_mesh_gives_a_3d_layout_with_exact_boundary_integrals():
     assert lay.volumes.sum() == pytest.approx(2.0, rel=1e-14)
     np.testing.assert_allclose(lay.boundary.sum(axis=0), 0.0, atol=1e-14)
     np.testing.assert_allclose(lay.nodes.T @ lay.boundary, 2.0 * np.eye(3), atol=1e-14)
+
+
+def test_gmsh_groups_of_two_dimensions_with_one_number_keep_their_names():
+    # gmsh numbers physical groups per dimension: Physical Curve("top", 1) and Physical Surface("soil", 1)
+    mesh = rectangle_mesh(1.0, 1.0, 0.5)
+    tags = mesh.cell_data["gmsh:physical"]
+    tags[1][:] = 2  # the surface takes number 2, which the curve "top" has too
+    mesh.field_data["soil"] = np.array([2, 2])
+    lay = mesh_layout(mesh)
+    assert lay.regions["soil"].all() and lay.nodes_on("top").sum() == 3
+
+
+def test_interfaces_orphans_and_unsupported_cells_are_said():
+    mesh = rectangle_mesh(1.0, 1.0, 0.5)
+    # a named line through the middle (an interface between layers): a name, not a boundary
+    mid = np.array([[3, 4], [4, 5]])  # the vertices at y = 0.5
+    inner = meshio.Mesh(mesh.points, [("line", mesh.cells[0].data), ("line", mid), ("triangle", mesh.cells[1].data)],
+                        cell_data={"gmsh:physical": [mesh.cell_data["gmsh:physical"][0], np.full(2, 7),
+                                                     mesh.cell_data["gmsh:physical"][1]]},
+                        field_data=mesh.field_data | {"interface": np.array([7, 1])})
+    lay = mesh_layout(inner)
+    assert set(lay.interfaces) == {"interface"}
+    with pytest.raises(ValueError, match="'interface' names facets inside the mesh"):
+        from_mesh(inner, drained=("interface",))
+    orphan = meshio.Mesh(np.vstack([mesh.points, [[5.0, 5.0, 0.0]]]), [("triangle", mesh.cells[1].data)])
+    with pytest.raises(ValueError, match="1 mesh vertices belong to no triangle"):
+        mesh_layout(orphan)
+    quads = meshio.Mesh(mesh.points, [("triangle", mesh.cells[1].data), ("quad", np.array([[0, 1, 4, 3]]))])
+    with pytest.raises(ValueError, match=r"\['quad'\] cells: otmjax reads linear triangle cells only"):
+        mesh_layout(quads)

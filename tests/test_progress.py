@@ -60,3 +60,5 @@ def test_the_text_meter_prints_an_eta_and_ends_its_line():
     assert "step 540/540" in text and "ETA" in text and text.endswith("\n")
     with pytest.raises(ValueError, match="must be True, False or an otmjax.progress.ProgressMeter"):
         otmjax.simulate(SCENE, PARAMS, t_end=T_END, progress="yes")
+    with pytest.raises(ValueError, match="every must be a whole number of steps >= 1"):
+        TextProgress(every=0)

@@ -94,6 +94,8 @@ def test_the_checks_run_in_the_graph_and_throw_raises_where_asked(tmp_path):
     with pytest.raises(Exception, match=f"the {at['check']} check failed"):  # eqx.error_if under jit + vmap
         jax.block_until_ready(jax.jit(jax.vmap(lambda load: run(load, throw=True).times))(loads))
     assert np.all(np.asarray(jax.jit(lambda load: run(load, throw=True).times)(0.0)) > 0)  # a good run passes
+    with pytest.raises(Exception, match=f"the {at['check']} check failed"):  # every record is guarded
+        jax.block_until_ready(jax.jit(lambda load: run(load, throw=True).probes["z=1"]["pw"])(params.load))
     with pytest.raises(ValueError, match=f"initial_state diverged at step {at['step']}"):
         otmjax.simulate(scene, params, **(kwargs | {"t_end": 2 * t_end}), initial_state=host.final)
 

@@ -74,3 +74,11 @@ def test_the_cli_writes_the_reaction_history_of_a_scene_with_prescribed_nodes(tm
     back = read_h5(out)
     assert back.saved["reaction"].shape == (len(back.time), 2)
     np.testing.assert_allclose(back.saved["reaction"][-1], final_reaction(0.05), rtol=1e-12)
+
+
+def test_snapshot_times_as_an_array_and_twice():
+    # SaveAt was a static jit argument holding the times as given: an array failed on the second call
+    times = np.linspace(0.01, 0.02, 2)
+    for _ in range(2):
+        res = simulate(SCENE, PARAMS, t_end=0.02, dt=DT, saveat=SaveAt(times=times))
+        assert [round(s["t"], 9) for s in res.snapshots] == [0.01, 0.02]

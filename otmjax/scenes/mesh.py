@@ -16,6 +16,8 @@ from ..scene import Scene
 
 CELLS = {2: "triangle", 3: "tetra"}  # meshio cell types of the bodies
 FACETS = {2: "line", 3: "triangle"}  # and of their boundaries
+DIMENSION = {"line": 1, "triangle": 2, "tetra": 3}
+UNSUPPORTED = {2: ("quad", "triangle6", "quad8", "quad9"), 3: ("hexahedron", "wedge", "pyramid", "tetra10")}
 
 
 class MeshLayout(NamedTuple):
@@ -25,8 +27,9 @@ class MeshLayout(NamedTuple):
     ``point_spacing (P,)`` the median edge length of each cell (LME β = γ/h², the CFL bound);
     ``boundary (Nn, d)`` ∮ N_a n dΓ over the whole boundary, lumped (each facet's measure × its outward
     normal shared equally by its vertices: the trapezoid rule on straight sides); ``regions`` {name: (P,)
-    bool} from named cell groups; ``facets`` {name: (F, d) vertex indices} of named boundary facets,
-    oriented outward (``normals`` {name: (F, d)} their measure-weighted outward normals).
+    bool} from named cell groups; ``facets`` {name: (F, d) vertex indices} of named boundary facets
+    (``normals`` {name: (F, d)} their measure-weighted outward normals); ``interfaces`` {name: (F, d)}
+    named facet groups with facets inside the mesh.
     """
 
     nodes: np.ndarray
@@ -37,12 +40,16 @@ class MeshLayout(NamedTuple):
     regions: dict
     facets: dict
     normals: dict
+    interfaces: dict  # named facet groups inside the mesh (layer interfaces): not boundaries
 
     @property
     def dim(self) -> int:
         return self.nodes.shape[1]
 
     def _facets(self, name: str):
+        if name in self.interfaces:
+            raise ValueError(f"{name!r} names facets inside the mesh (an interface), not on its boundary: a "
+                             "boundary condition needs boundary facets")
         if name not in self.facets:
             raise ValueError(f"the mesh has no boundary named {name!r}; its named boundaries are "
                              f"{sorted(self.facets)}")
@@ -89,13 +96,15 @@ def _named_blocks(mesh, cell_type: str) -> dict:
     out = {}
     tags = mesh.cell_data.get("gmsh:physical")
     if tags is not None and mesh.field_data:
-        names = {int(tag): name for name, (tag, _) in ((n, v[:2]) for n, v in mesh.field_data.items())}
+        # gmsh numbers physical groups per dimension: (dim, tag) -> name
+        names = {(int(v[1]), int(v[0])): name for name, v in mesh.field_data.items()}
+        dim = DIMENSION[cell_type]
         for block, block_tags in zip(mesh.cells, tags, strict=True):
             if block.type != cell_type:
                 continue
             for tag in np.unique(block_tags):
-                if int(tag) in names:
-                    out.setdefault(names[int(tag)], []).append(block.data[block_tags == tag])
+                if (dim, int(tag)) in names:
+                    out.setdefault(names[dim, int(tag)], []).append(block.data[block_tags == tag])
     elif mesh.cell_sets:
         for name, per_block in mesh.cell_sets.items():
             for block, index in zip(mesh.cells, per_block, strict=True):
@@ -129,7 +138,15 @@ def mesh_layout(mesh) -> MeshLayout:
         if np.any(np.abs(nodes[:, 2]) > 1e-12 * max(1.0, np.ptp(nodes[:, :2]))):
             raise ValueError("a triangle mesh with z != 0: otmjax's 2-D scenes lie in the x-y plane")
         nodes = nodes[:, :2]
+    other = sorted({b.type for b in mesh.cells if b.type in UNSUPPORTED[d]})
+    if other:
+        raise ValueError(f"the mesh has {other} cells: otmjax reads linear {CELLS[d]} cells only (re-mesh, or "
+                         "split them)")
     cells = np.concatenate([b.data for b in mesh.cells if b.type == CELLS[d]]).astype(np.int64)
+    orphans = np.setdiff1d(np.arange(len(nodes)), cells)
+    if len(orphans):  # they would carry no mass: 1/0 at the first step
+        raise ValueError(f"{len(orphans)} mesh vertices belong to no {CELLS[d]} (e.g. vertex {int(orphans[0])} at "
+                         f"{nodes[orphans[0]].tolist()}): remove them (meshio: mesh.remove_orphaned_nodes())")
     x = nodes[cells]  # (P, d + 1, d)
     volumes = np.abs(np.linalg.det(x[:, 1:] - x[:, :1])) / math.factorial(d)  # area or volume
     if np.any(volumes <= 0):
@@ -154,13 +171,12 @@ def mesh_layout(mesh) -> MeshLayout:
         oriented[key] = measure * n
         boundary[face] += measure * n / d
 
-    facets, normals = {}, {}
+    facets, normals, interfaces = {}, {}, {}
     for name, faces in _named_blocks(mesh, FACETS[d]).items():
         keys = [tuple(sorted(f.tolist())) for f in faces]
-        inside = [k for k in keys if k not in outer]
-        if inside:
-            raise ValueError(f"boundary {name!r} names {len(inside)} facet(s) that are not on the mesh's boundary "
-                             f"(e.g. nodes {list(inside[0])})")
+        if any(k not in outer for k in keys):  # e.g. a layer interface: a name, not a boundary
+            interfaces[name] = np.asarray(keys, np.int64)
+            continue
         facets[name] = np.asarray(keys, np.int64)
         normals[name] = np.asarray([oriented[k] for k in keys])
     regions = {}
@@ -169,7 +185,7 @@ def mesh_layout(mesh) -> MeshLayout:
         mask = np.zeros(len(cells), bool)
         mask[[index[tuple(sorted(c.tolist()))] for c in group]] = True
         regions[name] = mask
-    return MeshLayout(nodes, points, volumes, spacing, boundary, regions, facets, normals)
+    return MeshLayout(nodes, points, volumes, spacing, boundary, regions, facets, normals, interfaces)
 
 
 _AXES = {"x": 0, "y": 1, "z": 2}
