@@ -85,7 +85,7 @@ def host_check(model, params, s) -> Failure | None:
         a = int(np.argmax(~finite))
         return Failure("non-finite", f"pore pressure or displacement is not finite at node {a} "
                        f"(initially at {sc.nodes[a].tolist()})", _where("node", a, sc.nodes, s.x))
-    pw_limit, u_limit = (float(v) for v in magnitude_limits(sc, params))
+    pw_limit, u_limit = (float(v) for v in model.limits)  # the run's, from build_model
     a = int(np.argmax(np.abs(pw)))
     if abs(pw[a]) > pw_limit:
         return Failure("magnitude", f"|pw| = {abs(pw[a]):.4g} Pa at node {a} (initially at "

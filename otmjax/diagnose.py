@@ -17,7 +17,7 @@ def diagnose(integ, model, params, chunk_start, state, rec, failure, step0, dt, 
         k_bad = int(state.failed_step) - step0
         diverged_at = {"step": step0 + k_bad, "t": float(rec[0][k_bad - 1])}
     else:
-        diverged_at = _first_bad(rec, step0, float(_checks.magnitude_limits(model.scene, params)[0]))
+        diverged_at = _first_bad(rec, step0, float(model.limits[0]))
     found = _replay(integ, model, params, chunk_start, dt, diverged_at["step"] - step0, capacity)
     if found is not None:  # the first check that failed, on the state where it failed
         failure, k, bad, last_good = found
