@@ -193,7 +193,7 @@ def sweep(scene: Scene, params_batch: Params, *, probes=None, devices=None, **si
     names, size, probes, base, kwargs = _prepare(scene, params_batch, probes, sim_kwargs)
     leaves = {name: jnp.asarray(getattr(params_batch, name)) for name in names}
     (times, records), timing = _run_batched(_member_run(scene, base, probes, kwargs), leaves, size, devices)
-    info = _info(kwargs, times[0], records, size, timing, scene, params_batch)
+    info = _info(kwargs, times[0], records, size, timing, params_batch)
     return SweepResult(params_batch, times[0], records, None, info)
 
 
@@ -227,11 +227,11 @@ def sensitivities(scene: Scene, params_batch: Params, *, wrt=("k", "tau0"), log:
         return times, rec, sens
 
     (times, records, sens), timing = _run_batched(member, leaves, size, devices)
-    info = _info(kwargs, times[0], records, size, timing, scene, params_batch) | {"wrt": wrt, "log": log}
+    info = _info(kwargs, times[0], records, size, timing, params_batch) | {"wrt": wrt, "log": log}
     return SweepResult(params_batch, times[0], records, sens, info)
 
 
-def _info(kwargs, times, records, size, timing, scene, params_batch):
+def _info(kwargs, times, records, size, timing, params_batch):
     """Run metadata, with every member that diverged named with its step and the check that failed: the
     checks ran in the graph at every step of every member (``State.status``)."""
     from .checks import check_name
