@@ -20,6 +20,7 @@ import optax
 
 from .checks import check_name
 from .params import _RANGES, Params, field_names
+from .regions import REGION_FIELDS, split_name
 from .scene import Scene
 from .sweep import time_step, traced_run
 from .timestep import critical_time_step
@@ -59,13 +60,35 @@ def default_optimizer() -> optax.GradientTransformation:
     return optax.adam(0.2, b1=0.5)
 
 
-def probe_loss(predicted: Mapping, observed: Mapping):
-    """Σ over probes of the mean squared misfit, each probe scaled by its largest |pw| (dimensionless)."""
+def probe_loss(predicted: Mapping, observed: Mapping, weights: Mapping | None = None):
+    """Σ over series of weight × the mean squared misfit, each series scaled by its largest |value|
+    (dimensionless: pw and settlement curves add up; weights default to 1)."""
     total = 0.0
     for name, obs in observed.items():
         scale = max(float(np.max(np.abs(obs))), 1e-300)
-        total = total + jnp.mean(((predicted[name] - obs) / scale) ** 2)
+        total = total + (weights or {}).get(name, 1.0) * jnp.mean(((predicted[name] - obs) / scale) ** 2)
     return total
+
+
+# What a data series may read at a probe: "probe" (pw), "probe:pw", "probe:settlement" (−u along the last
+# axis: downward positive), "probe:ux" / "uy" / "uz".
+QUANTITIES = ("pw", "settlement", "ux", "uy", "uz")
+
+
+def _split_series(name: str) -> tuple[str, str]:
+    probe, _, quantity = name.rpartition(":") if ":" in name else (name, "", "pw")
+    return probe, quantity
+
+
+def series(result, name: str):
+    """The history a data series names (``QUANTITIES``) from a run's probe records."""
+    probe, quantity = _split_series(name)
+    rec = result.probes[probe]
+    if quantity == "pw":
+        return rec["pw"]
+    if quantity == "settlement":
+        return -rec["u"][:, -1]
+    return rec["u"][:, "xyz".index(quantity[1])]
 
 
 def interpolate_history(times, values, t_data):
@@ -87,13 +110,17 @@ def calibrate(
     loss: Callable | None = None,
     sim_kwargs: Mapping | None = None,
     tol: float | None = None,
+    weights: Mapping | None = None,
 ) -> CalibrationResult:
     """Fit the fields ``fit`` of ``params`` so that ``scene``'s probe histories match ``data``.
 
     Arguments:
-        data: ``{probe name: (times [s], pw [Pa])}`` reference curves; the simulated history is
-            linearly interpolated onto these times (exact when they are the run's own step times).
-        fit: names of Params fields to fit (unknown names raise with the valid list).
+        data: ``{series: (times [s], values)}`` reference curves, a series named by its probe: ``"z=1"``
+            (pw [Pa]), ``"top:settlement"`` (−u_y or −u_z [m], downward positive), ``"top:ux"`` ...; the
+            simulated history is linearly interpolated onto these times (exact at the run's step times).
+        fit: names of Params fields to fit, ``"k@clay"`` for a region's own value (unknown names raise
+            with the valid list).
+        weights: ``{series: weight}`` for the default loss (1 where not given).
         optimizer: an ``optax`` transformation (default ``default_optimizer()``), applied in optimizer
             coordinates: log(value) for ``log_space`` fields, value / |start| for the others.
         steps: optimizer steps (the loss is evaluated steps + 1 times).
@@ -113,23 +140,27 @@ def calibrate(
         ``CalibrationResult``.
     """
     fit = (fit,) if isinstance(fit, str) else tuple(fit)
-    _check_fit(fit)
+    _check_fit(fit, scene)
     observed, t_data = _check_data(scene, data)
+    unknown = sorted(set(weights or {}) - set(observed))
+    if unknown:
+        raise ValueError(f"weights name series {unknown} that are not in data (its series: {sorted(observed)})")
     kwargs = dict(sim_kwargs or {})
     last = max(float(t[-1]) for t in t_data.values())
     kwargs.setdefault("t_end", last)
     if last > kwargs["t_end"] * (1 + 1e-9):
         raise ValueError(f"data extend to t = {last:.6g} s, past the run's t_end = {kwargs['t_end']:.6g} s")
-    if "dt" not in kwargs and set(fit) & set(CFL_FIELDS):
-        raise ValueError(f"fitting {sorted(set(fit) & set(CFL_FIELDS))} moves the CFL bound: pass "
+    moves_cfl = sorted(name for name in fit if split_name(name)[0] in CFL_FIELDS)
+    if "dt" not in kwargs and moves_cfl:
+        raise ValueError(f"fitting {moves_cfl} moves the CFL bound: pass "
                          f"sim_kwargs={{'dt': ...}} (the bound at the start is {critical_time_step(scene, params):.4g} s)")
     coords = _Coordinates.build(params, fit, log_space, bounds)
     kwargs["dt"] = time_step(scene, [params, coords.upper_params(params)], kwargs)  # concrete, before the jit
-    loss = loss or probe_loss
+    loss = loss or (lambda predicted, observed: probe_loss(predicted, observed, weights))
 
     def objective(theta):
         res = traced_run(scene, coords.params(params, theta), **kwargs)
-        predicted = {name: interpolate_history(res.times, res.probes[name]["pw"], t_data[name]) for name in observed}
+        predicted = {name: interpolate_history(res.times, series(res, name), t_data[name]) for name in observed}
         return loss(predicted, observed), (predicted, res.final.status, res.final.failed_step)
 
     optimizer = optimizer or default_optimizer()
@@ -187,11 +218,21 @@ def _descend(iterate, coords, optimizer, steps, tol, dt) -> dict:
     return out
 
 
-def _check_fit(fit):
-    unknown = [name for name in fit if name not in field_names()]
+def _check_fit(fit, scene):
+    unknown = [name for name in fit if split_name(name)[0] not in field_names()]
     if unknown:
-        raise ValueError(f"unknown parameter(s) {unknown} in fit; valid names are {field_names()}")
-    static = [name for name in fit if name in STATIC_FIELDS]
+        raise ValueError(f"unknown parameter(s) {unknown} in fit; valid names are {field_names()} "
+                         "(or 'field@region' for a region's own value)")
+    for name in fit:
+        field, region = split_name(name)
+        if region is not None:
+            if region not in scene.regions:
+                raise ValueError(f"fit names {name!r}, but scene {scene.name!r} has no region {region!r} "
+                                 f"(its regions: {list(scene.regions) or 'none'})")
+            if field not in REGION_FIELDS:
+                raise ValueError(f"fit names {name!r}: {field} is the scene's, not a region's; a region may set "
+                                 f"{list(REGION_FIELDS)}")
+    static = [name for name in fit if split_name(name)[0] in STATIC_FIELDS]
     if static:
         raise ValueError(f"{static} cannot be fitted: it sizes the neighbour table, which is static for a run")
     if not fit or len(set(fit)) != len(fit):
@@ -200,9 +241,13 @@ def _check_fit(fit):
 
 def _check_data(scene, data):
     names = [name for name, _ in scene.probes]
-    unknown = sorted(set(data) - set(names))
+    unknown = sorted(n for n in data if _split_series(n)[0] not in names)
     if unknown or not data:
         raise ValueError(f"data names probe(s) {unknown or '(none)'}; scene {scene.name!r} has probes {names}")
+    bad = sorted(n for n in data if _split_series(n)[1] not in QUANTITIES[:2 + scene.dim])
+    if bad:
+        raise ValueError(f"data series {bad}: a series reads 'probe' or 'probe:quantity' with quantity one of "
+                         f"{list(QUANTITIES[:2 + scene.dim])}")
     observed, t_data = {}, {}
     for name, (t, pw) in data.items():
         t, pw = np.asarray(t, float), np.asarray(pw, float)
@@ -228,9 +273,9 @@ class _Coordinates(eqx.Module):
         unknown = sorted(set(bounds) - set(fit))
         if unknown:
             raise ValueError(f"bounds given for {unknown}, which are not fitted (fit = {list(fit)})")
-        x0 = [float(getattr(params, name)) for name in fit]
+        x0 = [float(params.get(name)) for name in fit]
         if log_space is None:
-            log = tuple(_RANGES[name][0] == 0.0 and v > 0 for name, v in zip(fit, x0))
+            log = tuple(_RANGES[split_name(name)[0]][0] == 0.0 and v > 0 for name, v in zip(fit, x0))
         else:
             log_space = (log_space,) if isinstance(log_space, str) else tuple(log_space)
             log = tuple(name in log_space for name in fit)

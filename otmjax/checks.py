@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import neighbors as _neighbors
+from .regions import point_params
 
 # State.status: 0 while every check holds, else 1 + the index of the first check that failed (sticky);
 # State.failed_step is the step at which it failed (-1 while status is 0).
@@ -28,17 +29,20 @@ def magnitude_limits(scene, params):
     (the traction amplitude |load|, the overburden ρ g H under gravity, the stiffness D + Kw/n0 times an
     imposed strain, at least 1e-6 D) and 10 × the domain size. JAX scalars: traced params give traced
     limits (not differentiated)."""
-    params = jax.lax.stop_gradient(params)
+    from .regions import scalar_views
+
     size = float(np.ptp(scene.nodes, axis=0).max())
-    load = jnp.abs(params.load)
-    scales = [1e-6 * params.constrained_modulus]
-    if np.any(scene.traction):
-        scales.append(load)
-    if scene.gravity:
-        scales.append((params.n0 * params.rho_w + (1 - params.n0) * params.rho_s) * params.g * size)
-    if scene.prescribed is not None:
-        scales.append((params.constrained_modulus + params.Kw / params.n0) * load
-                      * float(np.abs(scene.prescribed).max()) / size)
+    scales = []
+    for p in scalar_views(scene, jax.lax.stop_gradient(params)):  # the largest over the regions
+        load = jnp.abs(p.load)
+        scales.append(1e-6 * p.constrained_modulus)
+        if np.any(scene.traction):
+            scales.append(load)
+        if scene.gravity:
+            scales.append((p.n0 * p.rho_w + (1 - p.n0) * p.rho_s) * p.g * size)
+        if scene.prescribed is not None:
+            scales.append((p.constrained_modulus + p.Kw / p.n0) * load
+                          * float(np.abs(scene.prescribed).max()) / size)
     return 1e6 * jnp.max(jnp.stack([jnp.asarray(s, float) for s in scales])), 10.0 * size
 
 
@@ -53,7 +57,7 @@ def update_status(model, params, s):
     failed = jnp.stack([
         ~(jnp.isfinite(pw_max) & jnp.isfinite(u_max)),  # max propagates NaN; inf stays inf
         (pw_max > pw_limit) | (u_max > u_limit**2),
-        jnp.min(s_.J) <= 1.0 - params.n0,
+        _pores_closed(s_.J, jax.lax.stop_gradient(point_params(model.scene, params).n0)),
         s_.overflow,
         ~jnp.all(s_.lme_ok),
     ])
@@ -62,6 +66,11 @@ def update_status(model, params, s):
     return eqx.tree_at(lambda q: (q.status, q.failed_step), s,
                        (jnp.where(first, code, s.status),
                         jnp.where(first & (code > 0), s.step, s.failed_step)))
+
+
+def _pores_closed(J, n0):
+    """J ≤ 1 − n0 anywhere (n0 a scalar, or per point in a scene with regions)."""
+    return jnp.min(J) <= 1.0 - n0 if jnp.ndim(n0) == 0 else jnp.any(J <= 1.0 - n0)
 
 
 class Failure(NamedTuple):
@@ -98,10 +107,10 @@ def host_check(model, params, s) -> Failure | None:
                        f"{sc.nodes[a].tolist()}) exceeds 10 x the domain size = {u_limit:.4g} m: the run is "
                        "diverging", _where("node", a, sc.nodes, s.x))
     J = np.asarray(s.J)
-    limit = 1.0 - float(params.n0)
+    limit = np.broadcast_to(1.0 - np.asarray(point_params(sc, params).n0, float), J.shape)
     if np.any(J <= limit):
-        p = int(np.argmin(J))
-        return Failure("pores closed", f"J = {J[p]:.4g} <= 1 - n0 = {limit:.4g} (pores closed or inverted) "
+        p = int(np.argmin(J - limit))
+        return Failure("pores closed", f"J = {J[p]:.4g} <= 1 - n0 = {limit[p]:.4g} (pores closed or inverted) "
                        f"at point {p} (x = {np.asarray(s.xp)[p].tolist()})", _where("point", p, sc.points, s.xp))
     if bool(s.overflow):
         table = model.grid(s.xp, s.x, model.radius)

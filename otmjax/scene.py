@@ -13,6 +13,7 @@ import equinox as eqx
 import numpy as np
 
 from .loads import Ramp
+from .regions import as_labels
 
 
 class Scene(eqx.Module):
@@ -25,6 +26,10 @@ class Scene(eqx.Module):
     ``prescribed (Nn, d)`` displacement per unit load amplitude for imposed-displacement scenes;
     ``boundary (Nn, d)`` the boundary integrals ∮ N_a n dΓ (lumped), which switch on the integration
     consistency correction of the gradients (``upw.consistent_gradients``).
+
+    Regions (``otmjax.regions``): ``regions`` names them, ``point_region (P,)`` gives each point's index
+    into ``regions``, and ``region_materials`` each region's law (empty: ``material`` everywhere).
+    Per-region parameters live in ``Params.regions``.
     """
 
     name: str = eqx.field(static=True)
@@ -49,6 +54,9 @@ class Scene(eqx.Module):
     capacity_slack: float = eqx.field(static=True, default=1.5)  # K = slack × the initial largest count (1 if never re-searched)
     lme_tol0: float = eqx.field(static=True, default=1e-6)  # LME cut-off: exp(-β r²) > tol0
     profile_x: float | None = eqx.field(static=True, default=None)  # vertical line for pw-vs-depth plots
+    regions: tuple = eqx.field(static=True, default=())  # region names
+    point_region: Any = eqx.field(static=True, default=None, converter=as_labels)  # (P,) index into ``regions``
+    region_materials: tuple = eqx.field(static=True, default=())  # one law per region; () = ``material``
 
     def __check_init__(self):
         nn, d = self.nodes.shape
@@ -66,6 +74,7 @@ class Scene(eqx.Module):
         for field, got, want in checks:
             if tuple(got) != want:
                 raise ValueError(f"scene {self.name!r}: {field} has shape {tuple(got)}, expected {want}")
+        self._check_regions(p)
         if np.any(self.volumes <= 0):
             raise ValueError(f"scene {self.name!r}: material-point volumes must be > 0")
         if self.remap_every < 0 or self.neighbor_every < 0:
@@ -77,6 +86,25 @@ class Scene(eqx.Module):
                 raise ValueError(
                     f"probe {name!r} at {tuple(pos)} lies outside the domain [{lo.tolist()}, {hi.tolist()}]"
                 )
+
+    def _check_regions(self, p: int) -> None:
+        if not self.regions:
+            if self.point_region is not None or self.region_materials:
+                raise ValueError(f"scene {self.name!r}: point_region / region_materials given without regions")
+            return
+        if len(set(self.regions)) != len(self.regions):
+            raise ValueError(f"scene {self.name!r}: region names {list(self.regions)} repeat")
+        if self.point_region is None or np.shape(self.point_region) != (p,):
+            raise ValueError(f"scene {self.name!r}: point_region must give the region of each of the {p} points")
+        ids = np.asarray(self.point_region)
+        if ids.min() < 0 or ids.max() >= len(self.regions):
+            raise ValueError(f"scene {self.name!r}: point_region holds indices outside 0..{len(self.regions) - 1}")
+        empty = [r for i, r in enumerate(self.regions) if not np.any(ids == i)]
+        if empty:
+            raise ValueError(f"scene {self.name!r}: region(s) {empty} hold no material point")
+        if self.region_materials and len(self.region_materials) != len(self.regions):
+            raise ValueError(f"scene {self.name!r}: {len(self.region_materials)} region_materials for "
+                             f"{len(self.regions)} regions")
 
     @property
     def dim(self) -> int:

@@ -21,6 +21,7 @@ from . import checks as _checks
 from . import integrators as _integrators
 from . import neighbors as _neighbors
 from . import progress as _progress
+from . import regions
 from . import saveat as _saveat
 from . import stabilization as _stabilization
 from .diagnose import diagnose
@@ -114,6 +115,7 @@ def _check_inputs(scene: Scene, params: Params, dtype) -> None:
     """Host checks before anything is built: parameter ranges, the material law's own, the dtype."""
     _validate_params(params)  # again: a Params edited with eqx.tree_at skips __check_init__
     try:
+        regions.check(scene, params)  # regions the scene has; each region's law on its parameters
         scene.material.validate(params)
     except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
         pass  # parameters traced by jit / grad / vmap: their values are not on the host

@@ -14,6 +14,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from . import integrators as _integrators
+from . import regions
 from . import stabilization as _stabilization
 from .params import Params
 from .scene import Scene
@@ -52,12 +53,13 @@ def step_jacobian(scene: Scene, params: Params, *, integrator="leapfrog", stabil
         F = f["H"] + jnp.eye(scene.dim, dtype=f["H"].dtype)
         J = jnp.linalg.det(F)
         volume = J * jnp.asarray(scene.volumes)
-        n = 1.0 - (1.0 - params.n0) / J
+        pp = regions.point_params(scene, params)
+        n = 1.0 - (1.0 - pp.n0) / J
         dN, _ = consistent(model, shape.N, shape.dN, s0.nbr, volume, s0.xi, XI_COLD_SWEEPS)
-        rho = n * params.rho_w + (1 - n) * params.rho_s
+        rho = n * pp.rho_w + (1 - n) * pp.rho_s
         table, _ = node_table(model, shape.N, dN, s0.nbr, s0.mask)
-        mass, storage = lumped_matrices(model, params, shape.N, s0.nbr, rho, n, volume, table)
-        tau, _, _ = effective_stress(scene.material, params, f["H"], F, s0.history)
+        mass, storage = lumped_matrices(model, pp, shape.N, s0.nbr, rho, n, volume, table)
+        tau, _, _ = regions.stress(scene, params, f["H"], F, s0.history, effective_stress)
         return s0.__class__(**{
             **{k: getattr(s0, k) for k in s0.__dataclass_fields__},
             **f, "x": x, "N": shape.N, "dN": dN, "by_node": table, "J": J, "n": n, "rho": rho, "volume": volume,

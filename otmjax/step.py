@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import upw
+from . import regions, upw
 from .analytic import p_wave_speed
 from .checks import magnitude_limits
 from .lme import cutoff_radius, lme_shape_functions
@@ -175,16 +175,17 @@ def initial_state(model: Model, params: Params, dtype=None) -> State:
     volume = jnp.asarray(sc.volumes, dtype)
     dN, xi = consistent(model, shape.N, shape.dN, nbr, volume, jnp.zeros((nn, d), dtype), XI_COLD_SWEEPS)
     table, wide = node_table(model, shape.N, dN, nbr, mask)
-    n0 = jnp.broadcast_to(params.n0, (p,)).astype(dtype)
-    rho = n0 * params.rho_w + (1 - n0) * params.rho_s
-    mass, storage = lumped_matrices(model, params, shape.N, nbr, rho, n0, volume, table)
+    pp = regions.point_params(sc, params)
+    n0 = jnp.broadcast_to(pp.n0, (p,)).astype(dtype)
+    rho = n0 * pp.rho_w + (1 - n0) * pp.rho_s
+    mass, storage = lumped_matrices(model, pp, shape.N, nbr, rho, n0, volume, table)
     zeros_n = jnp.zeros((nn, d), dtype)
     state = State(
         t=jnp.zeros((), dtype), step=jnp.zeros((), jnp.int32),
         x=x, u=zeros_n, v=zeros_n, a=zeros_n, a_pw=zeros_n, pw=jnp.zeros(nn, dtype),
         pw_rate=jnp.zeros(nn, dtype), mass=mass, storage=storage,
         xp=xp, H=jnp.zeros((p, d, d), dtype), J=jnp.ones(p, dtype), n=n0,
-        rho=rho, volume=volume, sigma=jnp.zeros((p, d, d), dtype), history=sc.material.init_history(p, dtype),
+        rho=rho, volume=volume, sigma=jnp.zeros((p, d, d), dtype), history=regions.init_history(sc, params, p, dtype),
         eps_p=jnp.zeros(p, dtype), nbr=nbr, mask=mask, N=shape.N, dN=dN, by_node=table, xi=xi, lam=shape.lam,
         lme_ok=shape.converged, overflow=overflow | wide,
         status=jnp.zeros((), jnp.int32), failed_step=jnp.full((), -1, jnp.int32),
@@ -252,15 +253,16 @@ def move(model: Model, params: Params, s: State, du, transported=None, lump=True
     dF = jnp.eye(d, dtype=du.dtype) + dH
     J = 1.0 + jacobian_minus_one(H)  # as the stress forms it: e = J - 1 from H, without 1 - 1
     volume = J * jnp.asarray(sc.volumes, du.dtype)
-    n = 1.0 - (1.0 - params.n0) / J  # step 3
-    rho = n * params.rho_w + (1.0 - n) * params.rho_s  # step 4, Eq. 5
+    pp = regions.point_params(sc, params)  # the fields some region sets, per point
+    n = 1.0 - (1.0 - pp.n0) / J  # step 3
+    rho = n * pp.rho_w + (1.0 - n) * pp.rho_s  # step 4, Eq. 5
     with jax.named_scope("remap"):
         nbr, mask, N, dN, xi, lam, ok, overflow = _remap(model, params, s, xp, x, volume)
     with jax.named_scope("lumped"):
-        mass, storage = lumped_matrices(model, params, N, nbr, rho, n, volume, s.by_node) if lump else (
+        mass, storage = lumped_matrices(model, pp, N, nbr, rho, n, volume, s.by_node) if lump else (
             s.mass, s.storage)
     with jax.named_scope("stress"):
-        tau, history, eps_p = effective_stress(sc.material, params, H, dF, s.history)  # step 6
+        tau, history, eps_p = regions.stress(sc, params, H, dF, s.history, effective_stress)  # step 6
     sigma = tau / J[:, None, None]
     return eqx.tree_at(
         lambda t: (t.x, t.u, t.xp, t.H, t.J, t.volume, t.n, t.rho, t.nbr, t.mask, t.N, t.dN, t.xi, t.lam,
@@ -300,14 +302,14 @@ def _accelerate(model: Model, params: Params, s: State, pw, t, lump):
     pw_p = upw.interpolate(s.N, s.nbr, pw)
     if model.by_node_width:  # Σ V σ' ∇N and Σ V pw ∇N (and Σ N ρV, Σ N V n/Kw) read by node, one reduce
         V = s.volume[:, None]
-        weights = lump_weights(params, s.rho, s.n, s.volume) if lump else ()
+        weights = lump_weights(regions.point_params(sc, params), s.rho, s.n, s.volume) if lump else ()
         sums = upw.node_sums(s.by_node, values=weights, divergences=tuple(V * s.sigma[:, i] for i in range(d)),
                              gradients=(s.volume * pw_p,))
         lumped, f = sums[:len(weights)], sums[len(weights):]
         f_eff, f_pw = jnp.stack(f[:d], axis=-1), jnp.stack(f[d:], axis=-1)
     else:
         if lump:
-            lumped = lumped_matrices(model, params, s.N, s.nbr, s.rho, s.n, s.volume)
+            lumped = lumped_matrices(model, regions.point_params(sc, params), s.N, s.nbr, s.rho, s.n, s.volume)
         parts = jnp.concatenate([s.sigma, pw_p[:, None, None] * jnp.eye(d, dtype=pw.dtype)], axis=1)  # [σ'; pw I]
         f = upw.nodal_force(s.dN, s.nbr, s.volume, parts, nn)  # one scatter for both parts
         f_eff, f_pw = f[:, :d], f[:, d:]  # Rs and Rpw of Eq. 9
@@ -343,7 +345,8 @@ def reaction_force(model: Model, params: Params, s: State):
 
 
 def dme_alpha(params: Params, s: State, h):
-    """α = τ0 h / (ρ Vc) per point (Eq. 29), Vc = sqrt((D + Kw/n)/ρ) (Eq. 14)."""
+    """α = τ0 h / (ρ Vc) per point (Eq. 29), Vc = sqrt((D + Kw/n)/ρ) (Eq. 14); ``params`` per point
+    (``regions.point_params``) in a scene with regions."""
     vc = p_wave_speed(params.E, params.nu, s.n, params.rho_s, params.rho_w, params.Kw)
     return params.tau0 * h / (s.rho * vc)
 
@@ -388,13 +391,23 @@ def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw, veloci
     else:
         _, (grad_pw,), (div_v, div_a, *div_wide) = upw.point_sums(
             s.N, s.dN, s.nbr, gradients=(pw,), divergences=(v, a) + wide)
-    flux = -params.kappa * grad_pw
+    pp = regions.point_params(sc, params)  # κ (and α's moduli) per point where regions set them
+    kappa = pp.kappa[:, None] if jnp.ndim(pp.kappa) else pp.kappa
+    flux = -kappa * grad_pw
     if sc.gravity:
-        flux = flux + params.kappa * params.rho_w * gravity_vector(params, d, pw.dtype)
-    c_acc = params.kappa * params.rho_w
+        flux = flux + kappa * params.rho_w * gravity_vector(params, d, pw.dtype)
+    if jnp.ndim(pp.kappa):
+        # κ jumps between regions: the fluid-inertia part -κρw ü of the Darcy flux in weak form, ∇N·(-κρw ü),
+        # as Galerkin u-p codes write it. The paper's N κρw div ü drops ρw ü·∇κ at the jump; on a clay-over-
+        # sand column that drove a growing oscillation (error 10 → 180 Pa from 1 to 4 s at h = 0.25 m;
+        # with this form below 10 Pa, tests/test_regions.py).
+        flux = flux - kappa * params.rho_w * upw.interpolate(s.N, s.nbr, a)
+        c_acc = 0.0
+    else:
+        c_acc = pp.kappa * params.rho_w
     density = -div_v
     if stab.uses_alpha:
-        alpha = dme_alpha(params, s, jnp.asarray(sc.point_spacing, pw.dtype))
+        alpha = dme_alpha(pp, s, jnp.asarray(sc.point_spacing, pw.dtype))
         if stab.sensor_q0:
             alpha = alpha * dynamic_weight(s.mass, v, s.storage, pw, stab.sensor_q0)
         if stab.acc_sign:

@@ -9,16 +9,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import analytic, upw
+from . import analytic, regions, upw
 from .params import Params
 from .scene import Scene
 
 
 def critical_time_step(scene: Scene, params: Params) -> float:
-    """CFL bound h_min/Vc (Eq. 14) at the initial porosity."""
-    vc = analytic.p_wave_speed(float(params.E), float(params.nu), float(params.n0), float(params.rho_s),
-                               float(params.rho_w), float(params.Kw))
-    return scene.h_min / float(vc)
+    """CFL bound min over points of h/Vc (Eq. 14) at the initial porosity (per region's parameters)."""
+    pp = regions.point_params(scene, params)
+    vc = analytic.p_wave_speed(*(np.asarray(getattr(pp, f), float) for f in ("E", "nu", "n0", "rho_s", "rho_w", "Kw")))
+    return float(np.min(scene.point_spacing / vc))
 
 
 def diffusion_time_step(model, params: Params, state, iterations: int = 40) -> float:
@@ -32,9 +32,10 @@ def diffusion_time_step(model, params: Params, state, iterations: int = 40) -> f
 
     sc = model.scene
     stab = model.stabilization
-    coeff = params.kappa + 0.0 * state.n
+    pp = regions.point_params(sc, params)
+    coeff = pp.kappa + 0.0 * state.n
     if stab.lap_sign > 0:
-        coeff = coeff + dme_alpha(params, state, jnp.asarray(sc.point_spacing, state.pw.dtype))
+        coeff = coeff + dme_alpha(pp, state, jnp.asarray(sc.point_spacing, state.pw.dtype))
     free = ~jnp.asarray(sc.drained)
     p0 = jnp.where(free, jnp.asarray(np.random.default_rng(0).standard_normal(sc.n_nodes)), 0.0)
     lam = float(_power_iteration(coeff, state.N, state.dN, state.nbr, state.volume, state.storage, free, p0,
@@ -64,11 +65,11 @@ def bounds_if_concrete(model, params, state):
     """(CFL bound, diffusion bound) where they can be evaluated on the host (None when traced)."""
     try:  # concrete whenever the stiffness, porosity and densities are (e.g. differentiating k or tau0)
         dt_crit = critical_time_step(model.scene, params)
-    except jax.errors.ConcretizationTypeError:
+    except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
         dt_crit = None
     try:
         dt_diff = diffusion_time_step(model, params, state)
-    except jax.errors.ConcretizationTypeError:
+    except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
         dt_diff = None
     return dt_crit, dt_diff
 
@@ -93,6 +94,6 @@ def choose_time_step(model, params, state, dt, dt_factor: float = 0.8, check_cfl
     if check_cfl and dt_diff is not None and dt > dt_diff:
         raise ValueError(
             f"dt = {dt:.4g} s exceeds the pore-pressure diffusion bound 2/λ_max = {dt_diff:.4g} s (Darcy flow "
-            f"with k = {float(params.k):.3g} m/s plus the stabilization's α-Laplacian); use a smaller dt"
+            f"with k up to {max(float(p.k) for p in regions.scalar_views(model.scene, params)):.3g} m/s plus the stabilization's α-Laplacian); use a smaller dt"
         )
     return dt, dt_crit, dt_diff

@@ -32,6 +32,8 @@ def column(
     remap_every: int = 20,
     neighbor_every: int = 5,
     capacity_slack: float = 1.1,
+    layers=(),
+    layer_materials=None,
     **scene_options,
 ) -> Scene:
     """A column of ``height`` × ``width`` m: sides fixed horizontally, base fixed vertically, drained top
@@ -47,6 +49,11 @@ def column(
     step changes max pw and the errors against Terzaghi by < 1e-7 relative; the run takes 97 s every
     step, 33 s every 10 (loaded machine), 20.2 s every 10 and 18.7 s every 20 (quiet machine);
     pass ``remap_every=1`` for large deformation.
+
+    ``layers``: ((name, thickness), ...) from the top down, summing to ``height``: the scene's regions (a
+    point belongs to the layer its centre lies in; put interfaces on node lines so cells do not straddle
+    them), with per-layer parameters in ``Params.regions`` ("k@clay") and laws in ``layer_materials``
+    {name: law}.
     """
     from ..materials import EhlersEipper
 
@@ -75,14 +82,38 @@ def column(
     traction = np.zeros_like(nodes)
     traction[top, 1] = -_tributary(nodes[top, 0])  # pressure q on the top: f = -q ∮ N n dΓ per unit q
     probes = tuple((f"z={z:g}", (width / 2.0, height - z)) for z in probe_depths if 0 <= z <= height)
-    return Scene(
+    material = material or EhlersEipper()
+    return Scene(**_layers(layers, layer_materials or {}, material, height, lay.points[:, 1], ys),
         name=name, nodes=nodes, points=np.asarray(lay.points, float), volumes=np.asarray(lay.volumes, float),
         point_spacing=spacing_p, fixed=fixed, drained=top, traction=traction,
         boundary=boundary,
-        material=material or EhlersEipper(), load_history=load_history, probes=probes,
+        material=material, load_history=load_history, probes=probes,
         snapshot_times=tuple(snapshot_times), t_end=t_end, remap_every=remap_every, neighbor_every=neighbor_every,
         capacity_slack=capacity_slack, profile_x=_nearest(xs, width / 2.0), **scene_options,
     )
+
+
+def _layers(layers, laws: dict, material, height: float, y, ys) -> dict:
+    """Scene region options of a layered column (``column(layers=...)``)."""
+    if not layers:
+        if laws:
+            raise ValueError("layer_materials given without layers")
+        return {}
+    names = tuple(str(n) for n, _ in layers)
+    thickness = np.asarray([float(t) for _, t in layers])
+    if np.any(thickness <= 0) or abs(thickness.sum() - height) > 1e-9 * height:
+        raise ValueError(f"layers {list(layers)}: thicknesses must be > 0 and sum to height = {height:g} m")
+    unknown = sorted(set(laws) - set(names))
+    if unknown:
+        raise ValueError(f"layer_materials names layer(s) {unknown} not in layers {list(names)}")
+    tops = height - np.concatenate([[0.0], np.cumsum(thickness)])  # interface elevations, top down
+    for z in tops[1:-1]:
+        if np.min(np.abs(ys - z)) > 1e-9 * height:
+            raise ValueError(f"layer interface at elevation {z:g} m is not on a node row (rows at {ys.tolist()})")
+    point_region = np.clip(np.searchsorted(-tops, -y, side="right") - 1, 0, len(names) - 1)
+    region_laws = tuple(laws.get(n, material) for n in names)
+    return {"regions": names, "point_region": point_region,
+            "region_materials": region_laws if any(m != material for m in region_laws) else ()}
 
 
 def _tributary(x):

@@ -193,7 +193,7 @@ RAMP_1S = Ramp(1.0)  # the Scene's default load history
 
 
 def from_mesh(mesh, *, name: str = "mesh", fixed=None, drained=(), pressure=None, material=None,
-              load_history=RAMP_1S, probes=(), t_end: float = 1.0, **scene_options) -> Scene:
+              materials=None, load_history=RAMP_1S, probes=(), t_end: float = 1.0, **scene_options) -> Scene:
     """A ``Scene`` on a mesh (a ``meshio.Mesh``, a mesh file or a ``MeshLayout``), conditions by boundary name.
 
     Arguments:
@@ -202,6 +202,9 @@ def from_mesh(mesh, *, name: str = "mesh", fixed=None, drained=(), pressure=None
         pressure: {boundary: factor}: a pressure factor × ``params.load`` × ``load_history(t)`` pushing on
             the boundary (positive: compression), as the nodal forces -factor ∮ N n dΓ.
         probes: ((name, position), ...) in the initial configuration.
+        materials: {region: law} for the mesh's named cell groups (the others get ``material``). The scene
+            has regions when the mesh's named cell groups cover every cell once (layers: per-region
+            parameters in ``Params.regions``, "k@clay"); ``materials`` requires that.
     The remaining options go to ``Scene`` (remap_every, neighbor_every, snapshot_times, gravity, ...).
     """
     from ..materials import EhlersEipper
@@ -221,7 +224,31 @@ def from_mesh(mesh, *, name: str = "mesh", fixed=None, drained=(), pressure=None
     traction = np.zeros_like(lay.nodes)
     for boundary, factor in (pressure or {}).items():
         traction -= float(factor) * lay.integral(boundary)
-    return Scene(name=name, nodes=lay.nodes, points=lay.points, volumes=lay.volumes, point_spacing=lay.point_spacing,
+    material = material or EhlersEipper()
+    region_options = _regions(lay, material, materials or {})
+    return Scene(**region_options,name=name, nodes=lay.nodes, points=lay.points, volumes=lay.volumes, point_spacing=lay.point_spacing,
                  fixed=fixed_mask, drained=drained_mask, traction=traction, boundary=lay.boundary,
-                 material=material or EhlersEipper(), load_history=load_history, probes=tuple(probes),
+                 material=material, load_history=load_history, probes=tuple(probes),
                  t_end=t_end, **scene_options)
+
+
+def _regions(lay: MeshLayout, material, materials: dict) -> dict:
+    """Scene region options from the mesh's named cell groups when they partition the cells, else none."""
+    unknown = sorted(set(materials) - set(lay.regions))
+    if unknown:
+        raise ValueError(f"materials names region(s) {unknown} that the mesh does not have "
+                         f"(its named cell groups: {sorted(lay.regions) or 'none'})")
+    if not lay.regions:
+        return {}
+    names = tuple(lay.regions)
+    cover = np.sum([lay.regions[r] for r in names], axis=0)
+    if np.any(cover != 1):
+        if materials:
+            raise ValueError(f"the mesh's named cell groups {list(names)} do not cover every cell exactly once "
+                             f"({int(np.sum(cover == 0))} cells in none, {int(np.sum(cover > 1))} in several): "
+                             "regions with their own laws need a partition")
+        return {}
+    point_region = np.argmax(np.stack([lay.regions[r] for r in names]), axis=0)
+    laws = tuple(materials.get(r, material) for r in names)
+    return {"regions": names, "point_region": point_region,
+            "region_materials": laws if any(m != material for m in laws) else ()}
