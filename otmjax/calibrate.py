@@ -80,6 +80,43 @@ def _split_series(name: str) -> tuple[str, str]:
     return probe, quantity
 
 
+def read_series_csv(path) -> dict:
+    """``{series: (times, values)}`` from a CSV file: a header ``t,<series>,...`` (series as ``calibrate``
+    names them, e.g. ``z=1``, ``top:settlement``), then one row per time, times increasing; an empty cell
+    leaves that series out at that time. Errors name the file, the row and the column."""
+    import csv
+
+    with open(path, newline="") as f:
+        rows = [row for row in csv.reader(f) if row and any(cell.strip() for cell in row)]
+    if not rows or len(rows[0]) < 2 or rows[0][0].strip().lower() not in ("t", "time", "t [s]"):
+        raise ValueError(f"{path}: the first row must be a header 't,<series>,...' (e.g. t,z=1,top:settlement)")
+    header = [cell.strip() for cell in rows[0]]
+    columns = {name: ([], []) for name in header[1:]}
+    last = -math.inf
+    for i, row in enumerate(rows[1:], start=2):
+        if len(row) > len(header):
+            raise ValueError(f"{path}, row {i}: {len(row)} cells for {len(header)} columns")
+        try:
+            t = float(row[0])
+        except ValueError:
+            raise ValueError(f"{path}, row {i}, column t: {row[0]!r} is not a number") from None
+        if not t > last:
+            raise ValueError(f"{path}, row {i}: time {t!r} does not increase (previous {last!r})")
+        last = t
+        for name, cell in zip(header[1:], row[1:]):
+            if cell.strip():
+                try:
+                    value = float(cell)
+                except ValueError:
+                    raise ValueError(f"{path}, row {i}, column {name}: {cell!r} is not a number") from None
+                columns[name][0].append(t)
+                columns[name][1].append(value)
+    empty = [name for name, (t, _) in columns.items() if not t]
+    if empty:
+        raise ValueError(f"{path}: column(s) {empty} hold no value")
+    return {name: (np.asarray(t), np.asarray(v)) for name, (t, v) in columns.items()}
+
+
 def series(result, name: str):
     """The history a data series names (``QUANTITIES``) from a run's probe records."""
     probe, quantity = _split_series(name)

@@ -219,8 +219,10 @@ def _assignment(text: str):
 def _add_calibrate_parser(sub):
     c = sub.add_parser("calibrate", help="fit Params fields to probe pore-pressure histories in an HDF5 file")
     c.add_argument("scene", help="scene name; the scene (with --set) must be the one the data was recorded on")
-    c.add_argument("--data", required=True, help="HDF5 file from `otmjax run --out` / otmjax.io.write_h5")
-    c.add_argument("--fit", default="k,tau0", help="comma-separated Params fields to fit (default k,tau0)")
+    c.add_argument("--data", required=True, help="HDF5 file from `otmjax run --out` / otmjax.io.write_h5, or a CSV "
+                   "file: header t,<series>,... (series: a probe name for pw, PROBE:settlement, PROBE:ux ...)")
+    c.add_argument("--fit", default="k,tau0", help="comma-separated Params fields to fit, k@clay for a region's "
+                   "(default k,tau0)")
     c.add_argument("--start", action="append", default=[], metavar="NAME=VALUE",
                    help="starting value of a fitted field (repeatable; default: the scene's value)")
     c.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
@@ -228,6 +230,8 @@ def _add_calibrate_parser(sub):
     c.add_argument("--bounds", action="append", default=[], metavar="NAME=LOW:HIGH",
                    help="keep a fitted field within [LOW, HIGH] (either side may be empty)")
     c.add_argument("--probes", default=None, help="comma-separated probe names (default: all in the file)")
+    c.add_argument("--weight", action="append", default=[], metavar="SERIES=W",
+                   help="weight of a data series in the loss (repeatable; default 1)")
     c.add_argument("--steps", type=int, default=200, help="optimizer steps (default 200)")
     c.add_argument("--lr", type=float, default=None, help="Adam learning rate in log space (default 0.2)")
     c.add_argument("--tol", type=float, default=None, help="stop once no field changes by more than this")
@@ -244,7 +248,7 @@ def _calibrate(args) -> int:
     import optax
 
     from . import scenes
-    from .calibrate import calibrate, default_optimizer
+    from .calibrate import calibrate, default_optimizer, read_series_csv
     from .io import read_h5
 
     try:
@@ -252,37 +256,36 @@ def _calibrate(args) -> int:
         params = params.replace(**dict(_assignment(text) for text in args.start))
         fit = tuple(name.strip() for name in args.fit.split(",") if name.strip())
         bounds = dict(_bound(text) for text in args.bounds)
-        recorded = read_h5(args.data)
-        if recorded.attrs.get("scene", scene.name) != scene.name:
-            raise ValueError(f"{args.data} was recorded on scene {recorded.attrs['scene']!r}, not {scene.name!r}: "
-                             f"calibrate against the scene it was recorded on (otmjax calibrate "
-                             f"{recorded.attrs['scene']} --data {args.data})")
-        names = args.probes.split(",") if args.probes else list(recorded.probes)
-        missing = sorted(set(names) - set(recorded.probes))
-        if missing:
-            raise ValueError(f"{args.data} has no probe(s) {missing}; it has {sorted(recorded.probes)}")
-        data = {name: (recorded.time, recorded.probes[name]["pw"]) for name in names}
-        sim_kwargs = {key: recorded.attrs[key] for key in ("dt", "integrator", "stabilization") if key in recorded.attrs}
+        if str(args.data).lower().endswith(".csv"):
+            data = read_series_csv(args.data)
+            if args.probes:
+                data = {name: data[name] for name in args.probes.split(",") if name in data}
+            recorded = None
+            sim_kwargs = {}
+        else:
+            recorded = read_h5(args.data)
+            data, sim_kwargs = _recorded_data(recorded, scene, args)
+        weights = dict(_weight(text) for text in args.weight)
         optimizer = default_optimizer() if args.lr is None else optax.adam(args.lr, b1=0.5)
         result = calibrate(scene, params, data, fit=fit, optimizer=optimizer, steps=args.steps, bounds=bounds,
-                           sim_kwargs=sim_kwargs, tol=args.tol)
-    except (ValueError, TypeError, OSError) as err:  # TypeError: an option the scene builder does not take
+                           sim_kwargs=sim_kwargs, tol=args.tol, weights=weights)
+    except (ValueError, TypeError, OSError, KeyError) as err:  # TypeError: an option the builder does not take
         print(f"otmjax: error: {err}", file=sys.stderr)
         return 2
     losses = result.loss_history
-    print(f"{scene.name}: fitted {', '.join(fit)} to {len(data)} probe history(ies) of {args.data} in "
+    print(f"{scene.name}: fitted {', '.join(fit)} to {len(data)} series of {args.data} in "
           f"{result.info['steps_run']} steps ({result.info['wall_time_s']:.1f} s); loss {losses[0]:.4g} -> "
           f"{losses[result.info['best_step']]:.4g} (step {result.info['best_step']})")
-    truth = recorded.attrs.get("params", {})
+    truth = recorded.attrs.get("params", {}) if recorded is not None else {}
     for name in fit:
-        line = f"  {name}: start {float(getattr(params, name)):.6g}  fitted {float(getattr(result.params, name)):.6g}"
+        line = f"  {name}: start {float(params.get(name)):.6g}  fitted {float(result.params.get(name)):.6g}"
         print(line + (f"  (recorded with {truth[name]:.6g})" if name in truth else ""))
     if result.report:
         print(f"stopped early: {result.report}", file=sys.stderr)
     if args.out:
         summary = {"scene": scene.name, "data": str(args.data), "fit": list(fit),
-                   "start": {name: float(getattr(params, name)) for name in fit},
-                   "fitted": {name: float(getattr(result.params, name)) for name in fit},
+                   "start": {name: float(params.get(name)) for name in fit},
+                   "fitted": {name: float(result.params.get(name)) for name in fit},
                    "loss_history": losses.tolist(), "grad_norm_history": result.grad_norm_history.tolist(),
                    "param_history": {name: h.tolist() for name, h in result.param_history.items()},
                    "report": result.report}
@@ -290,6 +293,33 @@ def _calibrate(args) -> int:
             json.dump(summary, f, indent=1)
         print(f"wrote {args.out}")
     return 1 if result.report else 0
+
+
+def _recorded_data(recorded, scene, args):
+    """(data, sim_kwargs) from a run's HDF5 file: its probes' pw, and the dt / integrator / stabilization
+    it was recorded with."""
+    if recorded.attrs.get("scene", scene.name) != scene.name:
+        raise ValueError(f"{args.data} was recorded on scene {recorded.attrs['scene']!r}, not {scene.name!r}: "
+                         f"calibrate against the scene it was recorded on (otmjax calibrate "
+                         f"{recorded.attrs['scene']} --data {args.data})")
+    names = args.probes.split(",") if args.probes else list(recorded.probes)
+    missing = sorted(set(names) - set(recorded.probes))
+    if missing:
+        raise ValueError(f"{args.data} has no probe(s) {missing}; it has {sorted(recorded.probes)}")
+    data = {name: (recorded.time, recorded.probes[name]["pw"]) for name in names}
+    sim_kwargs = {key: recorded.attrs[key] for key in ("dt", "integrator", "stabilization") if key in recorded.attrs}
+    return data, sim_kwargs
+
+
+def _weight(text: str):
+    """``SERIES=W`` as (series, w); series names hold '=' themselves (z=1), so the last one splits."""
+    name, sep, value = text.rpartition("=")
+    try:
+        if not (sep and name):
+            raise ValueError
+        return name, float(value)
+    except ValueError:
+        raise ValueError(f"--weight {text!r}: expected SERIES=W with W a number, e.g. z=1=2.0") from None
 
 
 def _bound(text: str):

@@ -109,6 +109,7 @@ def test_cli_calibrates_from_an_h5_file(tmp_path, capsys):
     assert abs(summary["fitted"]["k"] / 1e-3 - 1) < 0.01  # as above, from 3.3× off
 
 
+@pytest.mark.slow  # ~40 s on 2 cores; test_sweep and test_robust check the in-graph status in the default suite
 def test_an_iterate_whose_run_diverges_is_named_with_its_step_and_check():
     # DME as printed is unstable for tau0 > 0 (rho = 1.60 per step at CFL 0.8, test_stability): the first
     # iterate's run diverges. The checks run in the graph under grad (State.status); on the landed main the

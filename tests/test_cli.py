@@ -110,3 +110,46 @@ def test_calibrate_names_a_scene_mismatch_and_a_state_file(tmp_path, capsys):
     assert "recorded on scene 'terzaghi', not 'consolidation'" in capsys.readouterr().err
     assert cli.main(["calibrate", "terzaghi", "--data", str(state), "--steps", "1"]) == 2
     assert "is an otmjax state file" in capsys.readouterr().err
+
+
+def test_calibrate_reads_a_csv_of_pw_and_settlement_series_and_fits_a_layers_k(tmp_path, capsys):
+    """The CSV path end to end: data written from a run with k@clay = 1e-4, the fit from 2x off moves k@clay
+    towards it (a few steps: this checks the plumbing; tests/test_regions.py checks the recovery)."""
+    import json
+
+    import jax
+
+    import otmjax
+    from otmjax import scenes
+
+    jax.config.update("jax_enable_x64", True)
+    opts = ["--set", "height=2.0", "--set", "spacing=0.5", "--set", "layers=(('clay', 1.0), ('sand', 1.0))"]
+    scene, params = scenes.get("terzaghi", height=2.0, spacing=0.5, layers=(("clay", 1.0), ("sand", 1.0)))
+    res = otmjax.simulate(scene, params.replace(**{"k@clay": 1e-4}), t_end=0.1)
+    rows = ["t,z=1,z=0.25:settlement"] + [f"{float(t):.17g},{float(p):.17g},{-float(u):.17g}" for t, p, u in
+                                          zip(res.times[4::5], res.probes["z=1"]["pw"][4::5],
+                                              res.probes["z=0.25"]["u"][4::5, 1])]
+    csv = tmp_path / "measured.csv"
+    csv.write_text("\n".join(rows) + "\n")
+    out = tmp_path / "fit.json"
+    code = cli.main(["calibrate", "terzaghi", *opts, "--data", str(csv), "--fit", "k@clay", "--start", "k@clay=2e-4",
+                     "--steps", "3", "--weight", "z=0.25:settlement=0.5", "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    summary = json.loads(out.read_text())
+    assert summary["start"]["k@clay"] == 2e-4
+    assert 1e-4 < summary["fitted"]["k@clay"] < 2e-4  # moved towards the truth
+    assert "fitted k@clay to 2 series" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("text, message", [
+    ("z=1\n0.1,5\n", "the first row must be a header"),
+    ("t,z=1\n0.1,5\n0.05,6\n", "row 3: time 0.05 does not increase"),
+    ("t,z=1\n0.1,abc\n", "row 2, column z=1: 'abc' is not a number"),
+    ("t,z=1,z=2\n0.1,5\n", r"column\(s\) \['z=2'\] hold no value"),
+])
+def test_a_bad_data_csv_is_refused_naming_the_row_and_column(tmp_path, capsys, text, message):
+    csv = tmp_path / "bad.csv"
+    csv.write_text(text)
+    assert cli.main(["calibrate", "terzaghi", "--data", str(csv), "--fit", "k", "--steps", "1"]) == 2
+    err = capsys.readouterr().err
+    assert re.search(message, err) and "bad.csv" in err

@@ -73,6 +73,7 @@ def test_dt_twice_the_cfl_bound_without_the_check_is_reported_not_nan():
     assert np.isfinite(before).all()
 
 
+@pytest.mark.slow  # ~40 s on 2 cores
 def test_load_needing_closed_pores_does_not_complete():
     # The neo-Hookean skeleton has no compaction point: drained (pw = 0) 1-D equilibrium under 2 E
     # (σ'_yy = [G(J² − 1) + λ ln J]/J = −8 MPa) needs J = 0.40, below 1 − n0 = 0.637 where the pores are

@@ -9,6 +9,7 @@ own residual.
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import otmjax
 from otmjax import scenes, upw
@@ -204,6 +205,7 @@ def _plain_leapfrog_step(model, params, s, dt):
     return g, a1, s.pw + dt * rate
 
 
+@pytest.mark.slow  # ~45 s on 2 cores
 def test_the_leapfrog_matches_its_plain_form_with_prescribed_displacements():
     # The leapfrog takes the transport from the pressure rate's pass as dt × (v_{k+1/2} at the points, its
     # gradient), and lumps the mass with the forces. Reference: the plain step above. On the vertical cut
@@ -227,6 +229,7 @@ def test_the_leapfrog_matches_its_plain_form_with_prescribed_displacements():
             assert scale > 0 and float(np.abs(np.asarray(got - ref)).max()) <= 1e-12 * scale
 
 
+@pytest.mark.slow  # ~40 s on 2 cores
 def test_a_scene_that_never_searches_again_gets_no_spare_slots_and_the_same_result():
     # Without re-search the initial table is the only one, so K is exactly its largest count (no slack).
     # Reference: the same run with 50 % spare (padded) slots, which carry N = ∇N = 0: same sums plus zeros,

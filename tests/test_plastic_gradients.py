@@ -2,6 +2,7 @@
 
 import jax
 import numpy as np
+import pytest
 
 import otmjax
 from otmjax import scenes
@@ -21,6 +22,7 @@ def reaction(c, phi):
     return reaction_force(MODEL, p, res.final)[1], res
 
 
+@pytest.mark.slow  # ~40 s on 2 cores
 def test_reaction_gradient_wrt_cohesion_and_friction_matches_central_differences():
     c0, phi0 = float(PARAMS.cohesion), float(PARAMS.phi)
     _, res = reaction(c0, phi0)

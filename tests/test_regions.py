@@ -18,14 +18,16 @@ CLAY = {"k": 1e-4, "E": 10e6}  # the sand keeps D.1's k = 1e-3 m/s, E = 30 MPa
 DEPTHS = (0.25, 0.75, 1.25, 1.75, 2.25, 2.75, 3.25, 3.75)
 
 
-def layered_consolidation(depth_layers, z_out, t_out, *, load, t_ramp, rho_w, g, n0, Kw, cells=400, steps=4000):
+def layered_consolidation(depth_layers, z_out, t_out, *, load, t_ramp, rho_w, g, n0, Kw, cells=400, steps=4000,
+                          settlement=False):
     """pw(z, t) [Pa] of 1-D consolidation of a layered column (drained top, impermeable base) under a
     surface load ramped to ``load`` over ``t_ramp`` (independent of otmjax: cell-centred finite volumes,
     harmonic-mean face conductances, Crank-Nicolson in time):
 
         (m_v + n/Kw) ∂p/∂t = ∂/∂z (k/(ρw g) ∂p/∂z) + m_v ∂q/∂t,   m_v = 1/D = (1+ν)(1−2ν)/(E(1−ν)).
 
-    ``depth_layers``: ((thickness, E, ν, k), ...) top down. Returns (len(t_out), len(z_out))."""
+    ``depth_layers``: ((thickness, E, ν, k), ...) top down. Returns (len(t_out), len(z_out)), and with
+    ``settlement`` also the surface settlement ∫ m_v (q − p) dz (len(t_out),) [m] (small strain)."""
     thick = np.array([lay[0] for lay in depth_layers])
     height = thick.sum()
     dz = height / cells
@@ -51,7 +53,7 @@ def layered_consolidation(depth_layers, z_out, t_out, *, load, t_ramp, rho_w, g,
     step = np.linalg.solve(lhs, rhs)
     source = np.linalg.solve(lhs, dt * mv / S)  # m_v dq/dt / S, per unit dq/dt
     p = np.zeros(cells)
-    out, t = {}, 0.0
+    out, sett, t = {}, {}, 0.0
     targets = sorted(t_out)
     for n in range(steps):
         rate = load / t_ramp if t + 0.5 * dt < t_ramp else 0.0  # dq/dt at the midpoint (ramp kink on a step)
@@ -60,7 +62,9 @@ def layered_consolidation(depth_layers, z_out, t_out, *, load, t_ramp, rho_w, g,
         for tt in targets:
             if abs(t - tt) < 0.5 * dt:
                 out[tt] = np.interp(z_out, np.concatenate([[0.0], zc]), np.concatenate([[0.0], p]))
-    return np.array([out[tt] for tt in t_out])
+                sett[tt] = np.sum(mv * (load * min(t / t_ramp, 1.0) - p)) * dz
+    pw = np.array([out[tt] for tt in t_out])
+    return (pw, np.array([sett[tt] for tt in t_out])) if settlement else pw
 
 
 def _layers(params):
@@ -178,3 +182,30 @@ def test_bad_region_inputs_are_refused_with_their_names():
         scenes.get("terzaghi", height=H, layers=(("clay", 1.1), ("sand", 2.9)))
     with pytest.raises(ValueError, match="sum to height"):
         scenes.get("terzaghi", height=H, layers=(("clay", 1.0), ("sand", 2.0)))
+
+
+@pytest.mark.slow  # 120 s on 2 cores (35 optimizer steps, each a forward and reverse run of 5,800 steps)
+def test_both_layers_k_are_recovered_from_pw_and_settlement_curves_from_five_times_off():
+    """A twin experiment: curves of a run at the true values (clay k = 1e-4, sand k = 3e-4 m/s), both
+    layers' k from 5x off in opposite directions, pw at five depths and the surface settlement together.
+
+    With the independent finite-volume curves as data instead (model error 0.4 % of the load in pw, 1.1 %
+    in settlement), the same fit gives k_clay +3.5 % and k_sand +21 %: the sand drains through the clay,
+    so its k is weakly determined and the model error maps into it (measured, not asserted)."""
+    import optax
+
+    depths = (0.75, 1.75, 2.5, 3.25, 4.0)
+    scene, params = scenes.get("terzaghi", height=H, layers=LAYERS, probe_depths=(0.0,) + depths, width=0.5)
+    true = params.replace(**{"k@clay": 1e-4, "E@clay": 10e6, "k@sand": 3e-4})
+    t_data = np.linspace(0.1, 2.5, 25)
+    res = otmjax.simulate(scene, true, t_end=2.5, stabilization="none")
+    data = {f"z={z:g}": (t_data, np.interp(t_data, res.times, res.probes[f"z={z:g}"]["pw"])) for z in depths}
+    data["z=0:settlement"] = (t_data, np.interp(t_data, res.times, -res.probes["z=0"]["u"][:, 1]))
+    start = true.replace(**{"k@clay": 5e-4, "k@sand": 3e-4 / 5})
+    # b2 = 0.9: with the default 0.999 Adam remembers the early, large k_sand gradients and crawls (with one
+    # sand probe: k_sand at 0.7 of its value after 40 steps, measured)
+    cal = otmjax.calibrate(scene, start, data, fit=("k@clay", "k@sand"), steps=60, tol=1e-4,
+                           optimizer=optax.adam(0.2, b1=0.5, b2=0.9), sim_kwargs={"stabilization": "none"})
+    # the issue's bar: each to 3 % (measured: 0.002 % and 0.2 %, 35 steps)
+    assert float(cal.params.get("k@clay")) == pytest.approx(1e-4, rel=0.03)
+    assert float(cal.params.get("k@sand")) == pytest.approx(3e-4, rel=0.03)

@@ -18,7 +18,8 @@ def rho(integrator, stabilization, cfl):
     return spectral_radius(SCENE, PARAMS, integrator=integrator, stabilization=stabilization, cfl=cfl)
 
 
-@pytest.mark.parametrize("cfl", [0.2, 0.8])
+# slow: ~70 s each on 2 cores (a dense Jacobian's eigenvalues); CFL 0.8, adaptive and none stay in the default suite
+@pytest.mark.parametrize("cfl", [pytest.param(0.2, marks=pytest.mark.slow), 0.8])
 def test_paper_predictor_corrector_unstabilized_grows(cfl):
     # E.4 item 1: one undamped pressure mode grows by sqrt(1 + (ω dt)²) with ω dt ≤ CFL for the highest
     # mode, so 1 < ρ ≤ sqrt(1 + CFL²); measured 1.0149 at 0.2 and 1.216 at 0.8 (E.4's 1-D: 1.0198 / 1.28).
@@ -26,6 +27,7 @@ def test_paper_predictor_corrector_unstabilized_grows(cfl):
     assert 1.005 < r <= math.sqrt(1 + cfl**2) + 1e-9
 
 
+@pytest.mark.slow  # ~45 s
 def test_dme_as_printed_is_worse_than_none():
     # E.4 item 2: -α on both terms is "wide minus compact", anti-diffusive (E.4: 1.65 at CFL 0.8)
     assert rho("predictor-corrector", "dme", 0.8) > rho("predictor-corrector", "none", 0.8) + 0.1
@@ -36,7 +38,7 @@ def test_stable_pairing_is_stable_inside_its_window():
     assert rho("predictor-corrector", "stable-pairing", 0.2) <= STABLE
 
 
-@pytest.mark.parametrize("stabilization", ["none", "projection", "adaptive"])
+@pytest.mark.parametrize("stabilization", ["none", pytest.param("projection", marks=pytest.mark.slow), "adaptive"])
 def test_leapfrog_is_stable_at_cfl_0_8(stabilization):
     # E.4 item 4: the staggered ordering is stable without stabilization, and ours keeps it stable
     # (the adaptive one is linearized fully on, W = 1: its weight only scales that operator down)

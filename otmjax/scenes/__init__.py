@@ -80,6 +80,8 @@ def get(name: str, **overrides):
     """
     builder = _builder(name)
     opts = options(name)
+    per_region = {key: _number(f"parameter {key}", v) for key, v in overrides.items() if "@" in key}
+    overrides = {key: v for key, v in overrides.items() if "@" not in key}
     unknown = sorted(set(overrides) - set(field_names()) - set(opts))
     if unknown:
         raise ValueError(f"scene {name!r} has no parameter or option {unknown}; parameters (Params fields): "
@@ -93,11 +95,20 @@ def get(name: str, **overrides):
             value = _number(f"scene option {key} (default {default!r})", value, integral=isinstance(default, int))
         checked[key] = value
     try:
-        return builder(**checked)
+        scene, params = builder(**checked)
     except TypeError as err:  # an option the layout sets itself: "got multiple values for keyword argument"
         if "multiple values" not in str(err):
             raise
         raise ValueError(f"scene {name!r} sets {str(err).split()[-1]} itself; it cannot be overridden") from None
+    if per_region:  # "k@clay": a region's own value (checked against the scene's regions here)
+        from ..regions import split_name
+
+        missing = sorted({split_name(key)[1] for key in per_region} - set(scene.regions))
+        if missing:
+            raise ValueError(f"scene {name!r} has no region(s) {missing} (its regions: "
+                             f"{list(scene.regions) or 'none'})")
+        params = params.replace(**per_region)
+    return scene, params
 
 
 def names() -> list[str]:
