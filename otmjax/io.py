@@ -105,6 +105,9 @@ def _write_h5(path, result, params, scene) -> None:
         saved = getattr(result, "saved", ())
         for key, leaf in zip(leaf_names(saved), jax.tree_util.tree_leaves(saved), strict=True):
             f[f"saved/{key}"] = np.asarray(leaf)  # SaveAt(fn=...): one row per /time
+        for name, rec in getattr(result, "plates", {}).items():  # rigid plates: one row per /time
+            for key, values in rec.items():
+                f[f"plates/{name}/{key}"] = np.asarray(values)
         for i, snap in enumerate(result.snapshots):
             for where in ("nodes", "points"):  # vertex ids for write_xdmf, which then only reads this file
                 ids = f"xdmf/polyvertex_{len(snap[where + '_x'])}"
@@ -127,6 +130,7 @@ class H5Result:
     probes: dict = field(default_factory=dict)
     snapshots: list = field(default_factory=list)
     saved: dict = field(default_factory=dict)  # /saved/<name>: what SaveAt(fn=...) recorded, one row per time
+    plates: dict = field(default_factory=dict)  # /plates/<name>/{displacement,force}, one row per time
 
 
 def _open(path, mode="r"):
@@ -152,6 +156,7 @@ def read_h5(path) -> H5Result:
             if key in attrs:
                 attrs[key] = json.loads(attrs[key])
         probes = {name: {k: g[k][()] for k in g} for name, g in f.get("probes", {}).items()}
+        plates = {name: {k: g[k][()] for k in g} for name, g in f.get("plates", {}).items()}
         saved = {}
         if "saved" in f:
             f["saved"].visititems(lambda name, obj: saved.update({name: obj[()]}) if isinstance(obj, h5py.Dataset)
@@ -164,7 +169,7 @@ def read_h5(path) -> H5Result:
                 for what in g[where]:
                     snap[f"{where}_{what}"] = g[where][what][()]
             snaps.append(snap)
-        return H5Result(attrs, f["time"][()], probes, snaps, saved)
+        return H5Result(attrs, f["time"][()], probes, snaps, saved, plates)
 
 
 def write_xdmf(h5_path, xdmf_path=None, *, overwrite: bool = False) -> dict:

@@ -13,6 +13,7 @@ import equinox as eqx
 import numpy as np
 
 from .loads import Ramp
+from .plates import check as _check_plates
 from .regions import as_labels
 
 
@@ -29,7 +30,8 @@ class Scene(eqx.Module):
 
     Regions (``otmjax.regions``): ``regions`` names them, ``point_region (P,)`` gives each point's index
     into ``regions``, and ``region_materials`` each region's law (empty: ``material`` everywhere).
-    Per-region parameters live in ``Params.regions``.
+    Per-region parameters live in ``Params.regions``. ``plates``: ``otmjax.plates.Plate`` s, rigid plates
+    under force control on boundary nodes.
     """
 
     name: str = eqx.field(static=True)
@@ -57,6 +59,7 @@ class Scene(eqx.Module):
     regions: tuple = eqx.field(static=True, default=())  # region names
     point_region: Any = eqx.field(static=True, default=None, converter=as_labels)  # (P,) index into ``regions``
     region_materials: tuple = eqx.field(static=True, default=())  # one law per region; () = ``material``
+    plates: tuple = eqx.field(static=True, default=())  # rigid plates under force control (``otmjax.plates``)
 
     def __check_init__(self):
         nn, d = self.nodes.shape
@@ -75,6 +78,7 @@ class Scene(eqx.Module):
             if tuple(got) != want:
                 raise ValueError(f"scene {self.name!r}: {field} has shape {tuple(got)}, expected {want}")
         self._check_regions(p)
+        _check_plates(self)
         if np.any(self.volumes <= 0):
             raise ValueError(f"scene {self.name!r}: material-point volumes must be > 0")
         if self.remap_every < 0 or self.neighbor_every < 0:

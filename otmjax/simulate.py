@@ -43,7 +43,8 @@ class Result(eqx.Module):
     ``snapshots``: list of dicts (t, nodes_x, nodes_u, nodes_pw, points_x, points_pw, points_J,
     points_eps_p); ``final``: the last ``State`` (pass it as ``simulate(initial_state=...)`` to go on);
     ``info``: run metadata (dt, n_steps, t_start, first_step, wall time, integrator, stabilization,
-    diverged_at, report); ``saved``: what ``SaveAt(fn=...)`` recorded at the same steps as ``times``.
+    diverged_at, report); ``saved``: what ``SaveAt(fn=...)`` recorded at the same steps as ``times``;
+    ``plates[name] = {"displacement": (n,), "force": (n,)}`` of each rigid plate (``otmjax.plates``).
     """
 
     times: Any
@@ -52,6 +53,7 @@ class Result(eqx.Module):
     final: State
     info: dict = eqx.field(static=True)
     saved: Any = ()
+    plates: dict = eqx.field(default_factory=dict)  # {plate: {"displacement": (n,), "force": (n,)}}
 
     @property
     def status(self):
@@ -87,8 +89,8 @@ def _throw_in_graph(res: Result) -> Result:
             "simulate(..., throw=False) returns the run to look at)" for name in _checks.CHECKS]
     failed = res.final.status != 0
     index = jnp.maximum(res.final.status - 1, 0)
-    guarded = eqx.branched_error_if((res.times, res.probes, res.saved), failed, index, msgs)
-    return eqx.tree_at(lambda r: (r.times, r.probes, r.saved), res, guarded)
+    guarded = eqx.branched_error_if((res.times, res.probes, res.saved, res.plates), failed, index, msgs)
+    return eqx.tree_at(lambda r: (r.times, r.probes, r.saved, r.plates), res, guarded)
 
 
 def _snapshot(model, s: State) -> dict:
@@ -369,9 +371,9 @@ def _loop(run: _Run, stop) -> Result:
 
 def _result(scene, records, snapshots, state, info) -> Result:
     """The ``Result`` of the chunks' records (t, probe pw, probe u, saved) concatenated along time."""
-    times, pw, u, saved = jax.tree_util.tree_map(lambda *r: jnp.concatenate(r), *records)
+    times, pw, u, saved, plates = jax.tree_util.tree_map(lambda *r: jnp.concatenate(r), *records)
     probes = {name: {"pw": pw[:, i], "u": u[:, i]} for i, (name, _) in enumerate(scene.probes)}
-    return Result(times, probes, snapshots, state, info, saved)
+    return Result(times, probes, snapshots, state, info, saved, plates)
 
 
 def _thin(rec, step, every, last):

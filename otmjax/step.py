@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import regions, upw
+from . import plates, regions, upw
 from .analytic import p_wave_speed
 from .checks import magnitude_limits
 from .lme import cutoff_radius, lme_shape_functions
@@ -320,7 +320,10 @@ def _accelerate(model: Model, params: Params, s: State, pw, t, lump):
         f_ext = f_ext + s.mass[:, None] * gravity_vector(params, d, pw.dtype)
     fixed = jnp.asarray(sc.fixed)
     inv_m = 1.0 / s.mass[:, None]
-    return s, jnp.where(fixed, 0.0, (f_ext - f_eff + f_pw) * inv_m), jnp.where(fixed, 0.0, f_pw * inv_m)
+    acc, acc_pw = (f_ext - f_eff + f_pw) * inv_m, f_pw * inv_m
+    if sc.plates:  # each plate's nodes share its normal acceleration
+        acc, acc_pw = plates.constrain(sc, t, f_ext - f_eff + f_pw, f_pw, s.mass, acc, acc_pw)
+    return s, jnp.where(fixed, 0.0, acc), jnp.where(fixed, 0.0, acc_pw)
 
 
 def prescribed_displacement(model: Model, params: Params, t):

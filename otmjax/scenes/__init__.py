@@ -11,7 +11,15 @@ import numpy as np
 
 from ..params import field_names
 from ..scene import Scene
-from .column import column, consolidation, profile_metrics, terzaghi, terzaghi_reference
+from .column import (
+    column,
+    consolidation,
+    oedometer,
+    oedometer_column,
+    profile_metrics,
+    terzaghi,
+    terzaghi_reference,
+)
 from .mesh import MeshLayout, from_mesh, mesh_layout
 from .strip_footing import footing, strip_footing
 from .vertical_cut import cut, vertical_cut
@@ -20,6 +28,7 @@ from .wave_pulse import pulse, wave_pulse
 SCENES = {
     "consolidation": consolidation,
     "terzaghi": terzaghi,
+    "oedometer": oedometer,
     "strip-footing": footing,
     "wave-pulse": pulse,
     "vertical-cut": cut,
@@ -30,6 +39,7 @@ SCENES = {
 LAYOUTS = {
     "consolidation": column,
     "terzaghi": column,
+    "oedometer": oedometer_column,
     "strip-footing": strip_footing,
     "wave-pulse": wave_pulse,
     "vertical-cut": vertical_cut,

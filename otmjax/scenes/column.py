@@ -13,6 +13,7 @@ from ..scene import Scene
 # Sabetamal et al. layout used by the paper (§5.1): 0.25 m in the top metre, 0.5 m below.
 PAPER_SPACING = ((9.0, 0.5), (1.0, 0.25))
 PAPER_RAMP = Ramp(7.5)  # our reading of §5.1: the load reaches Pmax at t0 = 7.5 s (REFERENCE A.1)
+OEDOMETER_RAMP = Ramp(0.1)  # the oedometer's plate force: fast against consolidation, slow against waves
 
 
 def column(
@@ -167,6 +168,38 @@ def terzaghi(**overrides):
     opts.setdefault("load_history", Ramp(2.0))
     opts.setdefault("t_end", round(0.3 * height**2 / c_v, 3))
     return column(params, **opts), params
+
+
+def oedometer_column(params: Params, *, force=None, tangential: str = "fixed", name: str = "oedometer",
+                     height: float = 2.0, width: float = 0.25, spacing=0.125, load_history=OEDOMETER_RAMP,
+                     t_end: float = 1.0, probe_depths=(0.0, 0.25, 0.5, 1.0, 2.0), layers=(), layer_materials=None,
+                     **column_options) -> Scene:
+    """A ``column`` loaded through a rigid plate under force control on its drained top (a porous stone):
+    the plate pushes with ``force × load_history(t)`` [N/m] (default: ``params.load`` × the width, the
+    column's pressure), its settlement is an unknown of the step, recorded with its reaction
+    (``Result.plates["plate"]``); impermeable base and sides, base fixed, sides fixed horizontally."""
+    import dataclasses
+
+    from ..plates import Plate
+
+    scene = column(params, name=name, height=height, width=width, spacing=spacing, load_history=load_history,
+                   t_end=t_end, probe_depths=probe_depths, layers=layers, layer_materials=layer_materials,
+                   **column_options)
+    top = np.flatnonzero(np.abs(scene.nodes[:, 1] - scene.nodes[:, 1].max()) < 1e-9)
+    width = float(np.ptp(scene.nodes[:, 0]))
+    amplitude = float(params.load) * width if force is None else float(force)
+    plate = Plate("plate", top, "+y", amplitude, load_history, tangential)
+    return dataclasses.replace(scene, traction=np.zeros_like(scene.traction), plates=(plate,))
+
+
+def oedometer(**overrides):
+    """An oedometer: the D.1 set on a 2 m sample under a rigid plate (force control, ramped over 0.1 s),
+    drained top; t_end at T_v = 1."""
+    params, opts = _split(terzaghi_params(), overrides)
+    c_v = analytic.consolidation_coefficient(float(params.E), float(params.nu), float(params.n0),
+                                             float(params.Kw), float(params.k), float(params.rho_w))
+    opts.setdefault("t_end", round(opts.get("height", 2.0) ** 2 / c_v, 3))
+    return oedometer_column(params, **opts), params
 
 
 def terzaghi_reference(scene: Scene, params: Params, depth, t):
