@@ -34,16 +34,19 @@ def _parser():
     sub = p.add_subparsers(dest="command", required=True)
     sub.add_parser("scenes", help="list the built-in scenes with a line each")
     r = sub.add_parser("run", help="run a scene", formatter_class=fmt, epilog=_scene_lines())
-    r.add_argument("scene", help="scene name (see below)")
+    r.add_argument("scene", help="scene name (see below) or a scene file FILE.toml (otmjax.scenefile)")
     r.add_argument("--t-end", type=float, default=None, help="simulated time [s] (default: the scene's; absolute "
                    "when resuming)")
-    r.add_argument("--integrator", default="leapfrog", help="leapfrog | predictor-corrector")
-    r.add_argument("--stabilization", default="adaptive", help="adaptive | projection | stable-pairing | dme | none")
+    r.add_argument("--integrator", default=None, help="leapfrog | predictor-corrector (default: leapfrog, or "
+                   "the scene file's)")
+    r.add_argument("--stabilization", default=None, help="adaptive | projection | stable-pairing | dme | none "
+                   "(default: adaptive, or the scene file's)")
     r.add_argument("--unstabilized", action="store_true", help="stabilization none with the default integrator")
     r.add_argument("--tau0", type=float, default=None, help="stabilization factor τ0 of α = τ0 h/(ρ Vc)")
     r.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="override a Params field or a scene option (repeatable), e.g. --set k=1e-12")
-    r.add_argument("--dt-factor", type=float, default=0.8, help="time step as a fraction of the CFL bound")
+    r.add_argument("--dt-factor", type=float, default=None, help="time step as a fraction of the CFL bound "
+                   "(default 0.8, or the scene file's)")
     r.add_argument("--dt", type=float, default=None, help="time step [s] (instead of --dt-factor)")
     r.add_argument("--dtype", choices=("float32", "float64"), default="float64")
     r.add_argument("--out", default=None, help="write the result to this HDF5 file")
@@ -61,6 +64,8 @@ def _parser():
     r.add_argument("--warn-steps", type=float, default=1e7, help="warn before a run of more steps than this")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_calibrate_parser(sub)
+    k = sub.add_parser("check", help="validate a scene file without running it")
+    k.add_argument("file", help="FILE.toml (see otmjax.scenefile)")
     return p
 
 
@@ -102,22 +107,29 @@ def _main(argv=None) -> int:
         return 0
     if args.command == "calibrate":
         return _calibrate(args)
+    if args.command == "check":
+        return _check(args.file)
     if args.xdmf and not args.out:
         parser.error("--xdmf writes next to --out: pass --out FILE.h5")
     import jax
 
     jax.config.update("jax_enable_x64", args.dtype == "float64")
 
-    from . import SaveAt, scenes, simulate
+    from . import SaveAt, simulate
     from .io import load_checkpoint
 
     overrides = {} if args.tau0 is None else {"tau0": args.tau0}
     try:
         overrides.update(_assignment(text) for text in args.set)
-        scene, params = scenes.get(args.scene, **overrides)
+        scene, params, run = _scene(args.scene, overrides)
+        for key in ("t_end", "dt", "dt_factor", "integrator", "stabilization", "record_every"):
+            if getattr(args, key) is None and key in run:
+                setattr(args, key, run[key])  # the scene file's, where the command line says nothing
+        args.integrator = args.integrator or "leapfrog"
+        args.dt_factor = 0.8 if args.dt_factor is None else args.dt_factor
         _outputs(args)
         start = load_checkpoint(args.resume) if args.resume else None
-        stab = "none" if args.unstabilized else args.stabilization
+        stab = "none" if args.unstabilized else (args.stabilization or "adaptive")
         if args.record_every is None:
             t_end = scene.t_end if args.t_end is None else args.t_end
             record_every = _record_every(scene, params, args, t_end - (0.0 if start is None else start.state.t))
@@ -141,6 +153,40 @@ def _main(argv=None) -> int:
     if res.info["interrupted"] is not None:
         return 128 + int(getattr(signal, res.info["interrupted"]["signal"]))  # 130 for SIGINT, 143 for SIGTERM
     return 1 if res.info["diverged_at"] is not None else 0
+
+
+def _scene(name: str, overrides: dict):
+    """(scene, params, run options) of a built-in scene with overrides, or of a scene file (whose --set
+    may name Params fields and region values: k, k@clay)."""
+    import dataclasses
+
+    from . import scenes
+
+    if not name.lower().endswith(".toml"):
+        scene, params = scenes.get(name, **overrides)
+        return scene, params, {}
+    from .scenefile import load
+
+    scene, params, run = load(name)
+    if overrides:
+        params = params.replace(**{key: float(value) for key, value in overrides.items()})
+    if run.get("snapshot_times"):
+        scene = dataclasses.replace(scene, snapshot_times=tuple(run["snapshot_times"]))
+    return scene, params, run
+
+
+def _check(path: str) -> int:
+    """``otmjax check FILE.toml``: the file read and the scene built (no compute), or the error."""
+    from .scenefile import SceneFileError, describe, load
+
+    try:
+        scene, params, run = load(path)
+    except SceneFileError as err:
+        print(f"otmjax: error: {err}", file=sys.stderr)
+        return 2
+    print(describe(scene, params, run))
+    print(f"{path}: ok")
+    return 0
 
 
 def _reaction(model, params, state) -> dict:

@@ -64,6 +64,50 @@ class Harmonic(eqx.Module):
         return {"kind": "harmonic", "frequency": self.frequency, "t0": self.t_ramp}
 
 
+class Tabulated(eqx.Module):
+    """A history given as points (times [s], factors), linear between them and held at the ends: a
+    measured load curve. ``Tabulated.from_csv(path)`` reads two columns (a header row is allowed)."""
+
+    times: tuple = eqx.field(static=True)
+    values: tuple = eqx.field(static=True)
+
+    def __check_init__(self):
+        t = list(self.times)
+        if len(t) < 1 or len(t) != len(self.values):
+            raise ValueError(f"Tabulated: {len(t)} times and {len(self.values)} values: give as many of each, >= 1")
+        bad = [i for i in range(1, len(t)) if not t[i] > t[i - 1]]
+        if bad:
+            raise ValueError(f"Tabulated: times must increase; time {t[bad[0]]!r} follows {t[bad[0] - 1]!r} "
+                             f"(point {bad[0] + 1})")
+
+    def __call__(self, t):
+        return jnp.interp(t, jnp.asarray(self.times), jnp.asarray(self.values))
+
+    @classmethod
+    def from_csv(cls, path) -> Tabulated:
+        import csv
+
+        rows = []
+        with open(path, newline="") as f:
+            for i, row in enumerate(csv.reader(f), start=1):
+                cells = [c.strip() for c in row if c.strip()]
+                if not cells:
+                    continue
+                try:
+                    rows.append((float(cells[0]), float(cells[1])))
+                except (ValueError, IndexError):
+                    if i == 1 and not rows:
+                        continue  # a header
+                    raise ValueError(f"{path}, row {i}: expected two numbers (time, value), got {row!r}") from None
+        try:
+            return cls(tuple(r[0] for r in rows), tuple(r[1] for r in rows))
+        except ValueError as err:
+            raise ValueError(f"{path}: {err}") from None
+
+    def describe(self) -> dict:
+        return {"kind": "tabulated", "t0": self.times[0], "points": len(self.times)}
+
+
 def describe(history) -> dict:
     """JSON-able description of a load history (kind and ramp time t0 at least)."""
     if hasattr(history, "describe"):

@@ -36,6 +36,7 @@ def oedometer():
     return scene, params, res, c_v
 
 
+@pytest.mark.slow  # 45 s; tests/test_scenefile.py runs the oedometer from its file (mesh path) by default
 def test_the_oedometer_settles_as_terzaghi_and_the_plate_carries_the_force(oedometer):
     scene, params, res, c_v = oedometer
     t = np.asarray(res.times)
@@ -60,6 +61,7 @@ def test_the_oedometer_settles_as_terzaghi_and_the_plate_carries_the_force(oedom
     assert np.ptp(uy) <= 1e-12 * np.abs(uy).max()
 
 
+@pytest.mark.slow  # shares the fixture's 32 s run; test_scenefile reads the plate back from the CLI's file
 def test_the_plate_records_go_to_the_hdf5_file(oedometer, tmp_path):
     scene, params, res, _ = oedometer
     path = tmp_path / "oedometer.h5"

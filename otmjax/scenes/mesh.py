@@ -193,7 +193,8 @@ RAMP_1S = Ramp(1.0)  # the Scene's default load history
 
 
 def from_mesh(mesh, *, name: str = "mesh", fixed=None, drained=(), pressure=None, material=None,
-              materials=None, load_history=RAMP_1S, probes=(), t_end: float = 1.0, **scene_options) -> Scene:
+              materials=None, plates=None, load_history=RAMP_1S, probes=(), t_end: float = 1.0,
+              **scene_options) -> Scene:
     """A ``Scene`` on a mesh (a ``meshio.Mesh``, a mesh file or a ``MeshLayout``), conditions by boundary name.
 
     Arguments:
@@ -202,6 +203,9 @@ def from_mesh(mesh, *, name: str = "mesh", fixed=None, drained=(), pressure=None
         pressure: {boundary: factor}: a pressure factor × ``params.load`` × ``load_history(t)`` pushing on
             the boundary (positive: compression), as the nodal forces -factor ∮ N n dΓ.
         probes: ((name, position), ...) in the initial configuration.
+        plates: {boundary: {"force": N/m or N, "history": t -> factor, "tangential": "free" | "fixed"}}:
+            a rigid plate under force control on the boundary (``otmjax.plates``; its normal, the
+            boundary's outward normal, must lie along an axis).
         materials: {region: law} for the mesh's named cell groups (the others get ``material``). The scene
             has regions when the mesh's named cell groups cover every cell once (layers: per-region
             parameters in ``Params.regions``, "k@clay"); ``materials`` requires that.
@@ -226,7 +230,8 @@ def from_mesh(mesh, *, name: str = "mesh", fixed=None, drained=(), pressure=None
         traction -= float(factor) * lay.integral(boundary)
     material = material or EhlersEipper()
     region_options = _regions(lay, material, materials or {})
-    return Scene(**region_options,name=name, nodes=lay.nodes, points=lay.points, volumes=lay.volumes, point_spacing=lay.point_spacing,
+    plate_list = tuple(_plate(lay, boundary, spec) for boundary, spec in (plates or {}).items())
+    return Scene(**region_options, plates=plate_list,name=name, nodes=lay.nodes, points=lay.points, volumes=lay.volumes, point_spacing=lay.point_spacing,
                  fixed=fixed_mask, drained=drained_mask, traction=traction, boundary=lay.boundary,
                  material=material, load_history=load_history, probes=tuple(probes),
                  t_end=t_end, **scene_options)
@@ -252,3 +257,71 @@ def _regions(lay: MeshLayout, material, materials: dict) -> dict:
     laws = tuple(materials.get(r, material) for r in names)
     return {"regions": names, "point_region": point_region,
             "region_materials": laws if any(m != material for m in laws) else ()}
+
+
+def _plate(lay: MeshLayout, boundary: str, spec: dict):
+    """A ``Plate`` on a named boundary, its normal the boundary's (which must lie along one axis)."""
+    from ..loads import Step
+    from ..plates import Plate
+
+    _, normals = lay._facets(boundary)
+    total = normals.sum(axis=0)
+    axis = int(np.argmax(np.abs(total)))
+    unit = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    if np.any(np.abs(np.abs(unit[:, axis]) - 1.0) > 1e-9) or np.any(np.sign(unit[:, axis]) != np.sign(total[axis])):
+        raise ValueError(f"plate on boundary {boundary!r}: its facets' outward normals are not all along one "
+                         "axis (a rigid plate needs a straight side along x, y or z)")
+    unknown = sorted(set(spec) - {"force", "history", "tangential"})
+    if unknown or "force" not in spec:
+        raise ValueError(f"plate on boundary {boundary!r}: give 'force' (and optionally 'history', 'tangential'); "
+                         f"unknown key(s) {unknown}" if unknown else f"plate on boundary {boundary!r}: 'force' is missing")
+    normal = ("+" if total[axis] > 0 else "-") + "xyz"[axis]
+    return Plate(boundary, np.flatnonzero(lay.nodes_on(boundary)), normal, float(spec["force"]),
+                 spec.get("history", Step()), spec.get("tangential", "free"))
+
+
+def rectangle_mesh(width: float, height: float, h: float, layers=()):
+    """A ``meshio.Mesh`` of a ``width`` × ``height`` rectangle of h × h squares cut into two triangles,
+    with gmsh physical groups: the sides "left", "right", "base", "top" and the body "soil", or one cell
+    group per layer for ``layers = ((name, thickness), ...)`` top down (interfaces on grid lines)."""
+    import meshio
+
+    nx, ny = round(width / h), round(height / h)
+    if abs(nx * h - width) > 1e-9 * width or abs(ny * h - height) > 1e-9 * height:
+        raise ValueError(f"width {width:g} and height {height:g} m must be whole numbers of spacings h = {h:g} m")
+    xs, ys = np.linspace(0.0, width, nx + 1), np.linspace(0.0, height, ny + 1)
+    X, Y = np.meshgrid(xs, ys, indexing="xy")
+    pts = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
+    idx = lambda i, j: j * (nx + 1) + i
+    tris, rows = [], []
+    for j in range(ny):
+        for i in range(nx):
+            a, b, c, d = idx(i, j), idx(i + 1, j), idx(i + 1, j + 1), idx(i, j + 1)
+            tris += [[a, b, c], [a, c, d]]
+            rows += [j, j]
+    sides = {"base": [[idx(i, 0), idx(i + 1, 0)] for i in range(nx)],
+             "top": [[idx(i, ny), idx(i + 1, ny)] for i in range(nx)],
+             "left": [[idx(0, j), idx(0, j + 1)] for j in range(ny)],
+             "right": [[idx(nx, j), idx(nx, j + 1)] for j in range(ny)]}
+    names = list(sides)
+    cell_tag = np.full(len(tris), 10)
+    groups = {"soil": 10}
+    if layers:
+        thick = np.array([float(t) for _, t in layers])
+        if np.any(thick <= 0) or abs(thick.sum() - height) > 1e-9 * height:
+            raise ValueError(f"layers {list(layers)}: thicknesses must be > 0 and sum to height = {height:g} m")
+        bottoms = height - np.cumsum(thick)  # each layer's base elevation, top down
+        for z in bottoms[:-1]:
+            if abs(z / h - round(z / h)) > 1e-9:
+                raise ValueError(f"layer interface at elevation {z:g} m is not on a grid line (h = {h:g} m)")
+        centre = (np.asarray(rows) + 0.5) * h
+        layer_of = np.searchsorted(-np.concatenate([[height], bottoms[:-1]]), -centre, side="right") - 1
+        groups = {str(name): 20 + k for k, (name, _) in enumerate(layers)}
+        cell_tag = 20 + layer_of
+    lines = np.array([e for n in names for e in sides[n]])
+    line_tags = np.array([k + 1 for k, n in enumerate(names) for _ in sides[n]])
+    field_data = {n: np.array([k + 1, 1]) for k, n in enumerate(names)}
+    field_data.update({n: np.array([tag, 2]) for n, tag in groups.items()})
+    return meshio.Mesh(pts, [("line", lines), ("triangle", np.array(tris))],
+                       cell_data={"gmsh:physical": [line_tags, cell_tag], "gmsh:geometrical": [line_tags, cell_tag]},
+                       field_data=field_data)
