@@ -57,7 +57,7 @@ def update_status(model, params, s):
     failed = jnp.stack([
         ~(jnp.isfinite(pw_max) & jnp.isfinite(u_max)),  # max propagates NaN; inf stays inf
         (pw_max > pw_limit) | (u_max > u_limit**2),
-        _pores_closed(s_.J, jax.lax.stop_gradient(point_params(model.scene, params).n0)),
+        _pores_closed(s_.J, point_params(model.scene, params).n0),
         s_.overflow,
         ~jnp.all(s_.lme_ok),
     ])

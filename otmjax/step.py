@@ -320,9 +320,11 @@ def _accelerate(model: Model, params: Params, s: State, pw, t, lump):
         f_ext = f_ext + s.mass[:, None] * gravity_vector(params, d, pw.dtype)
     fixed = jnp.asarray(sc.fixed)
     inv_m = 1.0 / s.mass[:, None]
-    acc, acc_pw = (f_ext - f_eff + f_pw) * inv_m, f_pw * inv_m
-    if sc.plates:  # each plate's nodes share its normal acceleration
-        acc, acc_pw = plates.constrain(sc, t, f_ext - f_eff + f_pw, f_pw, s.mass, acc, acc_pw)
+    if not sc.plates:
+        return s, jnp.where(fixed, 0.0, (f_ext - f_eff + f_pw) * inv_m), jnp.where(fixed, 0.0, f_pw * inv_m)
+    # each plate's nodes share its normal acceleration
+    acc, acc_pw = plates.constrain(sc, t, f_ext - f_eff + f_pw, f_pw, s.mass, (f_ext - f_eff + f_pw) * inv_m,
+                                   f_pw * inv_m)
     return s, jnp.where(fixed, 0.0, acc), jnp.where(fixed, 0.0, acc_pw)
 
 
@@ -395,11 +397,12 @@ def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw, veloci
         _, (grad_pw,), (div_v, div_a, *div_wide) = upw.point_sums(
             s.N, s.dN, s.nbr, gradients=(pw,), divergences=(v, a) + wide)
     pp = regions.point_params(sc, params)  # κ (and α's moduli) per point where regions set them
-    kappa = pp.kappa[:, None] if jnp.ndim(pp.kappa) else pp.kappa
+    kappa_p = pp.kappa
+    kappa = kappa_p[:, None] if jnp.ndim(kappa_p) else kappa_p
     flux = -kappa * grad_pw
     if sc.gravity:
         flux = flux + kappa * params.rho_w * gravity_vector(params, d, pw.dtype)
-    if jnp.ndim(pp.kappa):
+    if jnp.ndim(kappa_p):
         # κ jumps between regions: the fluid-inertia part -κρw ü of the Darcy flux in weak form, ∇N·(-κρw ü),
         # as Galerkin u-p codes write it. The paper's N κρw div ü drops ρw ü·∇κ at the jump; on a clay-over-
         # sand column that drove a growing oscillation (error 10 → 180 Pa from 1 to 4 s at h = 0.25 m;
@@ -407,7 +410,7 @@ def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw, veloci
         flux = flux - kappa * params.rho_w * upw.interpolate(s.N, s.nbr, a)
         c_acc = 0.0
     else:
-        c_acc = pp.kappa * params.rho_w
+        c_acc = params.kappa * params.rho_w
     density = -div_v
     if stab.uses_alpha:
         alpha = dme_alpha(pp, s, jnp.asarray(sc.point_spacing, pw.dtype))
