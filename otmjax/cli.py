@@ -46,7 +46,7 @@ def _parser():
     r.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="override a Params field or a scene option (repeatable), e.g. --set k=1e-12")
     r.add_argument("--dt-factor", type=float, default=None, help="time step as a fraction of the CFL bound "
-                   "(default 0.8, or the scene file's)")
+                   "(default: 0.8, or the scene file's)")
     r.add_argument("--dt", type=float, default=None, help="time step [s] (instead of --dt-factor)")
     r.add_argument("--dtype", choices=("float32", "float64"), default="float64")
     r.add_argument("--out", default=None, help="write the result to this HDF5 file")

@@ -222,7 +222,7 @@ def _xdmf_tree(f, where: str, ref: str) -> ET.ElementTree:
         geometry = ET.SubElement(grid, "Geometry", GeometryType="XYZ" if x.shape[1] == 3 else "XY")
         _data_item(geometry, x, ref)
         for name, data in g[where].items():
-            kind = "Scalar" if data.ndim == 1 else "Vector"
+            kind = {1: "Scalar", 2: "Vector"}.get(data.ndim, "Tensor" if data.shape[1:] == (3, 3) else "Matrix")
             _data_item(ET.SubElement(grid, "Attribute", Name=name, AttributeType=kind, Center="Node"), data, ref)
     ET.indent(root)
     return ET.ElementTree(root)

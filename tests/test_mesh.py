@@ -16,37 +16,18 @@ from otmjax.scenes import (
 )
 from otmjax.scenes._box import box
 from otmjax.scenes.column import terzaghi_params
+from otmjax.scenes.mesh import cuboid_mesh
+from otmjax.scenes.mesh import rectangle_mesh as public_rectangle_mesh
 
 
 def rectangle_mesh(width, height, h, jitter=0.0, seed=0):
-    """A width x height rectangle of h x h squares, each cut into two triangles, with the four sides as
-    gmsh physical lines ("left", "right", "base", "top") and the body as the surface "soil"; ``jitter``
-    moves the interior vertices by up to jitter x h (an irregular mesh with the same boundary)."""
-    nx, ny = round(width / h), round(height / h)
-    xs, ys = np.linspace(0, width, nx + 1), np.linspace(0, height, ny + 1)
-    X, Y = np.meshgrid(xs, ys, indexing="xy")
-    pts = np.stack([X.ravel(), Y.ravel()], axis=1)
+    """``scenes.mesh.rectangle_mesh`` (sides "left", "right", "base", "top" as gmsh physical lines, the body
+    "soil"), its interior vertices moved by up to jitter x h (an irregular mesh with the same boundary)."""
+    mesh = public_rectangle_mesh(width, height, h)
+    pts = mesh.points
     interior = (pts[:, 0] > 0) & (pts[:, 0] < width) & (pts[:, 1] > 0) & (pts[:, 1] < height)
-    pts[interior] += jitter * h * np.random.default_rng(seed).uniform(-1, 1, (int(interior.sum()), 2))
-    idx = lambda i, j: j * (nx + 1) + i
-    tris = []
-    for j in range(ny):
-        for i in range(nx):
-            a, b, c, d = idx(i, j), idx(i + 1, j), idx(i + 1, j + 1), idx(i, j + 1)
-            tris += [[a, b, c], [a, c, d]]
-    sides = {"base": [[idx(i, 0), idx(i + 1, 0)] for i in range(nx)],
-             "top": [[idx(i, ny), idx(i + 1, ny)] for i in range(nx)],
-             "left": [[idx(0, j), idx(0, j + 1)] for j in range(ny)],
-             "right": [[idx(nx, j), idx(nx, j + 1)] for j in range(ny)]}
-    tags = {"base": 1, "top": 2, "left": 3, "right": 4, "soil": 10}
-    lines = np.array([e for name in sides for e in sides[name]])
-    line_tags = np.array([tags[name] for name in sides for _ in sides[name]])
-    field_data = {name: np.array([tag, 2 if name == "soil" else 1]) for name, tag in tags.items()}
-    points3 = np.column_stack([pts, np.zeros(len(pts))])
-    return meshio.Mesh(points3, [("line", lines), ("triangle", np.array(tris))],
-                       cell_data={"gmsh:physical": [line_tags, np.full(len(tris), 10)],
-                                  "gmsh:geometrical": [line_tags, np.full(len(tris), 10)]},
-                       field_data=field_data)
+    pts[interior, :2] += jitter * h * np.random.default_rng(seed).uniform(-1, 1, (int(interior.sum()), 2))
+    return mesh
 
 
 def test_the_boundary_integrals_of_a_triangulated_box_are_the_box_builders():
@@ -165,3 +146,28 @@ def test_interfaces_orphans_and_unsupported_cells_are_said():
     quads = meshio.Mesh(mesh.points, [("triangle", mesh.cells[1].data), ("quad", np.array([[0, 1, 4, 3]]))])
     with pytest.raises(ValueError, match=r"\['quad'\] cells: otmjax reads linear triangle cells only"):
         mesh_layout(quads)
+
+
+def test_a_3d_block_consolidates_as_terzaghi_in_its_centre():
+    """A 1 x 1 x 2 m block of 768 tetrahedra (h = 0.25 m), rollers on the sides, fixed base, drained top under
+    a pressure ramped over 0.1 s: pw on the vertical centre line against 1-D Terzaghi at T_v = 0.31.
+    Measured: within 0.76 % of the load at four depths (770 steps, 8.2 us per point-step with K = 192
+    neighbours, against ~0.1-0.7 in 2-D: the LME support in 3-D holds ~8x the nodes)."""
+    jax.config.update("jax_enable_x64", True)
+    params = terzaghi_params()
+    H, depths = 2.0, (0.25, 0.5, 1.0, 1.5)
+    scene = from_mesh(cuboid_mesh(1.0, 1.0, H, 0.25), name="block", drained=("top",), pressure={"top": 1.0},
+                      fixed={"left": "x", "right": "x", "front": "y", "back": "y", "base": "xyz"},
+                      load_history=Ramp(0.1), t_end=0.4, remap_every=20, neighbor_every=5,
+                      probes=tuple((f"z={z:g}", (0.5, 0.5, H - z)) for z in depths))
+    assert scene.dim == 3 and scene.n_points == 768
+    res = otmjax.simulate(scene, params, stabilization="none")
+    keys = ("E", "nu", "n0", "Kw", "k", "rho_w")
+    c_v = otmjax.analytic.consolidation_coefficient(*(float(getattr(params, k)) for k in keys))
+    g_le = otmjax.analytic.loading_efficiency(*(float(getattr(params, k)) for k in keys[:4]))
+    t = float(res.times[-1])
+    ref = otmjax.analytic.terzaghi_ramp(np.array(depths), t, H=H, c_v=c_v, q0=float(params.load), t0=0.1, g_le=g_le)
+    got = np.array([res.probes[f"z={z:g}"]["pw"][-1] for z in depths])
+    # 1.5 % of the load: twice the measured 0.76 % at this coarse h (the 2-D triangle column at the same h:
+    # 0.058 % L2); the profile is 12-56 % of the load, so a wrong dimension or boundary would show
+    np.testing.assert_allclose(got, ref, atol=0.015 * float(params.load))

@@ -99,3 +99,22 @@ def test_diffusion_bound_sets_dt_and_refuses_above_it():
     assert res.info["diverged_at"] is None
     with pytest.raises(ValueError, match="diffusion bound"):
         otmjax.simulate(scene, params, t_end=2e-3, dt=0.5 * res.info["dt_crit"])
+
+
+def test_snapshots_hold_the_effective_and_total_stress_and_the_total_carries_the_load():
+    """1-D equilibrium, quasi-static (ramp over 2 s): the total vertical stress at every point equals minus
+    the applied pressure, whatever share pw takes; σ = σ' − pw I at the points."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    scene, params = scenes.get("terzaghi", height=2.0, spacing=0.25)
+    res = otmjax.simulate(scene, params, t_end=0.5, snapshot_times=(0.5,))
+    snap = res.snapshots[-1]
+    q = float(params.load) * float(scene.load_history(snap["t"]))
+    eye = np.eye(2)
+    np.testing.assert_allclose(snap["points_sigma_total"],
+                               snap["points_sigma_eff"] - snap["points_pw"][:, None, None] * eye, atol=1e-9 * q)
+    # within 2 % of the load (inertia of the ramp, LME integration near the top; measured 0.27 %); pw
+    # carries most of it at this time (σ'_yy is 71 % of the load off), so σ' alone would fail this
+    np.testing.assert_allclose(snap["points_sigma_total"][:, 1, 1], -q, atol=0.02 * q)
+    assert np.abs(snap["points_sigma_eff"][:, 1, 1] + q).max() > 0.3 * q

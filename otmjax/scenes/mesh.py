@@ -325,3 +325,50 @@ def rectangle_mesh(width: float, height: float, h: float, layers=()):
     return meshio.Mesh(pts, [("line", lines), ("triangle", np.array(tris))],
                        cell_data={"gmsh:physical": [line_tags, cell_tag], "gmsh:geometrical": [line_tags, cell_tag]},
                        field_data=field_data)
+
+
+def cuboid_mesh(lx: float, ly: float, lz: float, h: float):
+    """A ``meshio.Mesh`` of an lx × ly × lz block of h-cubes, each cut into six tetrahedra around its
+    main diagonal (the Kuhn subdivision: faces match between cubes), with gmsh physical groups: the faces
+    "left"/"right" (x = 0 / lx), "front"/"back" (y = 0 / ly), "base"/"top" (z = 0 / lz), the body "soil"."""
+    import meshio
+
+    n = [round(length / h) for length in (lx, ly, lz)]
+    if any(abs(k * h - length) > 1e-9 * length for k, length in zip(n, (lx, ly, lz))):
+        raise ValueError(f"the block {lx:g} x {ly:g} x {lz:g} m must be whole numbers of spacings h = {h:g} m")
+    axes = [np.linspace(0.0, k * h, k + 1) for k in n]
+    X, Y, Z = np.meshgrid(*axes, indexing="ij")
+    pts = np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])
+    vid = lambda i, j, k: (i * (n[1] + 1) + j) * (n[2] + 1) + k
+    paths = [(0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)]  # the order the axes step
+    tets = []
+    for i in range(n[0]):
+        for j in range(n[1]):
+            for k in range(n[2]):
+                for path in paths:
+                    c = [i, j, k]
+                    verts = [vid(*c)]
+                    for ax in path:
+                        c[ax] += 1
+                        verts.append(vid(*c))
+                    tets.append(verts)
+    tets = np.array(tets)
+    faces = {}
+    names = {(0, 0): "left", (0, 1): "right", (1, 0): "front", (1, 1): "back", (2, 0): "base", (2, 1): "top"}
+    for (ax, side), name in names.items():
+        level = 0.0 if side == 0 else n[ax] * h
+        tris = []
+        for tet in tets:
+            on = [v for v in tet if abs(pts[v, ax] - level) < 1e-9 * h]
+            if len(on) == 3:
+                tris.append(on)
+        faces[name] = tris
+    order = list(names.values())
+    tri = np.array([f for name in order for f in faces[name]])
+    tri_tags = np.array([t + 1 for t, name in enumerate(order) for _ in faces[name]])
+    field_data = {name: np.array([t + 1, 2]) for t, name in enumerate(order)}
+    field_data["soil"] = np.array([10, 3])
+    return meshio.Mesh(pts, [("triangle", tri), ("tetra", tets)],
+                       cell_data={"gmsh:physical": [tri_tags, np.full(len(tets), 10)],
+                                  "gmsh:geometrical": [tri_tags, np.full(len(tets), 10)]},
+                       field_data=field_data)
