@@ -269,6 +269,9 @@ def _check_fit(fit, scene):
             if field not in REGION_FIELDS:
                 raise ValueError(f"fit names {name!r}: {field} is the scene's, not a region's; a region may set "
                                  f"{list(REGION_FIELDS)}")
+    if "load" in fit and scene.plates and not np.any(scene.traction) and scene.prescribed is None:
+        raise ValueError(f"fit names 'load', but scene {scene.name!r} is loaded by plates, whose forces are the "
+                         "scene's numbers (otmjax.plates): load moves nothing")
     static = [name for name in fit if split_name(name)[0] in STATIC_FIELDS]
     if static:
         raise ValueError(f"{static} cannot be fitted: it sizes the neighbour table, which is static for a run")

@@ -38,6 +38,8 @@ def magnitude_limits(scene, params):
         scales.append(1e-6 * p.constrained_modulus)
         if np.any(scene.traction):
             scales.append(load)
+        if scene.plates:  # a plate's force over the domain's size: a pressure
+            scales.append(max(abs(plate.force) for plate in scene.plates) / size)
         if scene.gravity:
             scales.append((p.n0 * p.rho_w + (1 - p.n0) * p.rho_s) * p.g * size)
         if scene.prescribed is not None:

@@ -181,7 +181,7 @@ def _check(path: str) -> int:
 
     try:
         scene, params, run = load(path)
-    except SceneFileError as err:
+    except (SceneFileError, ValueError, TypeError) as err:  # a SceneFileError names table and key
         print(f"otmjax: error: {err}", file=sys.stderr)
         return 2
     print(describe(scene, params, run))
@@ -279,6 +279,8 @@ def _add_calibrate_parser(sub):
     c.add_argument("--weight", action="append", default=[], metavar="SERIES=W",
                    help="weight of a data series in the loss (repeatable; default 1)")
     c.add_argument("--steps", type=int, default=200, help="optimizer steps (default 200)")
+    c.add_argument("--dt", type=float, default=None, help="time step [s] for CSV data (needed to fit E, nu, n0, "
+                   "rho_s, Kw: they move the CFL bound; an HDF5 file gives its run's)")
     c.add_argument("--lr", type=float, default=None, help="Adam learning rate in log space (default 0.2)")
     c.add_argument("--tol", type=float, default=None, help="stop once no field changes by more than this")
     c.add_argument("--out", default=None, help="write the fitted values and histories to this JSON file")
@@ -293,12 +295,11 @@ def _calibrate(args) -> int:
 
     import optax
 
-    from . import scenes
     from .calibrate import calibrate, default_optimizer, read_series_csv
     from .io import read_h5
 
     try:
-        scene, params = scenes.get(args.scene, **dict(_assignment(text) for text in args.set))
+        scene, params, run = _scene(args.scene, dict(_assignment(text) for text in args.set))
         params = params.replace(**dict(_assignment(text) for text in args.start))
         fit = tuple(name.strip() for name in args.fit.split(",") if name.strip())
         bounds = dict(_bound(text) for text in args.bounds)
@@ -307,7 +308,9 @@ def _calibrate(args) -> int:
             if args.probes:
                 data = {name: data[name] for name in args.probes.split(",") if name in data}
             recorded = None
-            sim_kwargs = {}
+            sim_kwargs = {key: run[key] for key in ("dt", "integrator", "stabilization") if key in run}
+            if args.dt is not None:
+                sim_kwargs["dt"] = args.dt
         else:
             recorded = read_h5(args.data)
             data, sim_kwargs = _recorded_data(recorded, scene, args)

@@ -8,6 +8,7 @@ import numpy as np
 from . import analytic
 from . import checks as _checks
 from .adjoint import _advance
+from .regions import point_params
 
 
 def diagnose(integ, model, params, chunk_start, state, rec, failure, step0, dt, capacity):
@@ -63,8 +64,9 @@ def _stale_dt_hint(model, params, s, dt) -> str:
     J, n = np.asarray(s.J), np.asarray(s.n)
     if not (np.all(np.isfinite(J)) and np.all(J > 0) and np.all(n > 0)):
         return ""
-    vc = analytic.p_wave_speed(float(params.E), float(params.nu), n, float(params.rho_s), float(params.rho_w),
-                               float(params.Kw))
+    pp = point_params(model.scene, params)  # per point in a scene with regions
+    vc = analytic.p_wave_speed(*(np.asarray(getattr(pp, f), float) for f in ("E", "nu")), n,
+                               *(np.asarray(getattr(pp, f), float) for f in ("rho_s", "rho_w", "Kw")))
     h = np.asarray(model.scene.point_spacing) * J ** (1.0 / model.scene.dim)
     bound = float(np.min(h / vc))
     if dt <= bound:

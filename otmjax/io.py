@@ -235,6 +235,10 @@ def _data_item(parent, dataset, h5_ref):
     item.text = f"{h5_ref}:{dataset.name}"
 
 
+# Scene fields added after state files were first written: left out of the fingerprint when unused
+_ADDED_SCENE_FIELDS = ("regions", "point_region", "region_materials", "plates")
+
+
 def scene_fingerprint(scene) -> str:
     """A short hash of everything that defines ``scene``: its arrays, its static fields (material law,
     load history, probes, cadences) but t_end and snapshot_times. Two scenes with the same fingerprint
@@ -244,7 +248,13 @@ def scene_fingerprint(scene) -> str:
         if fld.name in ("t_end", "snapshot_times"):  # when a run ends and what it saves: not the problem
             continue
         value = getattr(scene, fld.name)
+        if fld.name in _ADDED_SCENE_FIELDS and not value:  # at its default: fingerprints of older files hold
+            continue
         digest.update(fld.name.encode())
+        if fld.name == "plates":  # static, but their nodes are arrays (a repr abbreviates them)
+            value = repr(value) + "".join(np.asarray(p.nodes).tobytes().hex() for p in value)
+        elif fld.name == "point_region" and value is not None:
+            value = np.asarray(value)
         if isinstance(value, np.ndarray):
             digest.update(str((value.dtype.str, value.shape)).encode())
             digest.update(np.ascontiguousarray(value).tobytes())
@@ -314,17 +324,27 @@ class Checkpoint:
         if other and not allowed & {"*", "scene"}:
             diffs.append(f"scene: {self.scene!r} (fingerprint {self.fingerprint}) in the file, {scene.name!r} "
                          f"(fingerprint {fp}) now")
-        for name, saved in (self.params or {}).items():
-            if not hasattr(params, name):
-                diffs.append(f"{name}: {saved!r} in the file, not a parameter of this otmjax")
+        saved_params = self.params or {}
+        names = list(saved_params) + [n for n in (params.names() if saved_params else []) if n not in saved_params]
+        for name in names:  # the file's names, and region values set since ("k@clay")
+            if allowed & {"*", name}:
                 continue
             try:
-                now = float(getattr(params, name))
+                value = params.get(name)
+            except ValueError:
+                diffs.append(f"{name}: {saved_params[name]!r} in the file, not a parameter of this otmjax")
+                continue
+            try:
+                now = float(value)
             except (TypeError, jax.errors.ConcretizationTypeError):  # traced: its value is not on the host
                 continue
+            if name not in saved_params:
+                diffs.append(f"{name}: not in the file, {now!r} now")
+                continue
+            saved = saved_params[name]
             # a float32 run holds its params in float32: equal when they round to the same value
-            rtol = 4 * max(np.finfo(np.asarray(getattr(params, name)).dtype).eps, np.finfo(self.dtype).eps)
-            if not allowed & {"*", name} and not np.isclose(now, saved, rtol=rtol, atol=0.0, equal_nan=True):
+            rtol = 4 * max(np.finfo(np.asarray(value).dtype).eps, np.finfo(self.dtype).eps)
+            if not np.isclose(now, saved, rtol=rtol, atol=0.0, equal_nan=True):
                 diffs.append(f"{name}: {saved!r} in the file, {now!r} now")
         if dtype is not None and np.dtype(dtype).name != self.dtype and not allowed & {"*", "dtype"}:
             diffs.append(f"dtype: {self.dtype} in the file, {np.dtype(dtype).name} now")

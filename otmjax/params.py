@@ -160,7 +160,7 @@ def validate(params) -> None:
         for field, leaf in values.items():
             _check_value(f"{field}@{region}", leaf, *_RANGES[field])
         if values:
-            _check_combinations(region_params(params, region), f" in region {region!r}")
+            _check_combinations(region_params(params, region), f"@{region}")
 
 
 def _check_value(name, leaf, lo, hi, lo_incl, hi_incl, meaning) -> None:
@@ -179,17 +179,18 @@ def _check_value(name, leaf, lo, hi, lo_incl, hi_incl, meaning) -> None:
             raise ValueError(f"parameter {name} = {v!r} is out of range: {meaning} must lie in {lb}{lo}, {hi}{ub}")
 
 
-def _check_combinations(params, where: str) -> None:
+def _check_combinations(params, at: str) -> None:
+    """ρs > ρw and ψ ≤ φ; ``at`` is "" or "@region" (the names in the message)."""
     rho_s, rho_w = _concrete(params.rho_s), _concrete(params.rho_w)
     if rho_s is not None and rho_w is not None and jnp.ndim(params.rho_s) == 0 and rho_s <= rho_w:
         # With ü ≈ -∇pw/ρ the fluid-inertia term κρw div ü of the pressure equation is -κ(ρw/ρ)∇²pw against
         # Darcy's κ∇²pw: for ρ ≤ ρw (ρs ≤ ρw) the net diffusion κ(1 - ρw/ρ) is ≤ 0 and pw is not bounded.
         # Measured (terzaghi, ρs = 900): max pw 7650 Pa at 3 s and rising, 4500 for ρs = 1100.
         raise ValueError(
-            f"parameter rho_s = {rho_s!r}{where} must exceed rho_w = {rho_w!r}: with grains no denser than the "
+            f"parameter rho_s{at} = {rho_s!r} must exceed rho_w = {rho_w!r}: with grains no denser than the "
             "pore water the u-pw pressure equation loses its Darcy dissipation (the fluid-inertia term "
             "k rho_w div(a) outweighs k lap(pw)) and the pore pressure grows without bound")
     phi, psi = _concrete(params.phi), _concrete(params.psi)
     if phi is not None and psi is not None and jnp.ndim(params.psi) == 0 and psi > phi:
-        raise ValueError(f"parameter psi = {psi!r} exceeds phi = {phi!r}{where}: the dilatancy angle must "
+        raise ValueError(f"parameter psi{at} = {psi!r} exceeds phi{at} = {phi!r}: the dilatancy angle must "
                          "satisfy 0 <= psi <= phi")

@@ -9,7 +9,8 @@ acceleration, that of a body of their lumped mass under the force and the soil's
 
 so the plate stays rigid (equal normal velocities stay equal) and, once the waves have died out, the
 soil's reaction equals the applied force. Tangentially it is ``"free"`` (each node its own) or ``"fixed"``.
-Normals along the coordinate axes (oedometers, footings, Mandel plates).
+Normals along the coordinate axes (oedometers, footings, Mandel plates). The force is the scene's number,
+not a ``Params`` leaf: sweeping or fitting ``load`` does not move it (``calibrate`` refuses that).
 """
 
 from __future__ import annotations

@@ -9,7 +9,9 @@ are JAX leaves, so ``jax.grad`` gives the derivative with respect to each layer'
 The step reads two views: ``point_params`` (fields that vary by point as (P,) arrays, for the mass,
 storage, porosity and Darcy terms) and ``stress`` (each region's law on its own points with its own
 scalar parameters). A scene without regions, or whose regions share one law and no material value, takes
-the single-law path unchanged: physics a scene does not use is not traced.
+the single-law path unchanged: physics a scene does not use is not traced. Which path runs is structural (which
+fields some region sets, not their values): a region's k equal to the scene's still switches the fluid-
+inertia term to its weak form (``step.pressure_rate``).
 """
 
 from __future__ import annotations

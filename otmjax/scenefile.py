@@ -82,7 +82,7 @@ class _Reader:
                 return loads.Tabulated.from_csv(self.path.parent / spec["csv"])
             elif isinstance(spec, dict) and set(spec) == {"times", "values"}:
                 return loads.Tabulated(tuple(float(v) for v in spec["times"]), tuple(float(v) for v in spec["values"]))
-        except (ValueError, OSError) as err:
+        except (ValueError, TypeError, OSError) as err:
             raise self.error(table, key, str(err)) from None
         raise self.error(table, key, f"{spec!r}: a history is \"step\", \"ramp:T\" (T in s), {{ csv = \"file.csv\" }} "
                                      "or { times = [...], values = [...] }")
@@ -120,14 +120,8 @@ def load(path):
     history = r.history("load", "history", load_table.get("history", "step"))
     conditions = _boundaries(r, doc.get("boundaries", {}), lay)
     probes = _probes(r, doc.get("probes", {}), lay)
-    run = dict(doc.get("run", {}))
-    r.known("run", run, RUN_SIMULATE | RUN_SCENE)
-    scene_opts = {k: int(r.number("run", k, run.pop(k))) for k in list(run) if k in RUN_SCENE}
-    if "t_end" not in run:
-        raise r.error("run", "t_end", "missing: the simulated time [s]")
-    run["t_end"] = r.number("run", "t_end", run["t_end"], positive=True)
-    if "snapshot_times" in run:
-        run["snapshot_times"] = [r.number("run", "snapshot_times", v) for v in run["snapshot_times"]]
+    run = _run(r, doc.get("run", {}))
+    scene_opts = {k: run.pop(k) for k in list(run) if k in RUN_SCENE}
     from .scenes.mesh import from_mesh
 
     try:
@@ -135,6 +129,11 @@ def load(path):
                           load_history=history, probes=probes, t_end=run["t_end"], **conditions, **scene_opts)
         from . import regions as _regions
 
+        for region in doc.get("regions", {}):
+            if region not in scene.regions:
+                raise r.error(f"regions.{region}", None, f"the mesh's named cell groups {sorted(lay.regions)} do "
+                              "not cover every cell exactly once, so the scene has no regions: give each cell "
+                              "one group")
         _regions.check(scene, params)
         law.validate(params)
     except ValueError as err:
@@ -168,8 +167,9 @@ def _geometry(r, table):
         if missing:
             raise r.error("geometry.box", missing[0], "missing")
         w, h, s = (r.number("geometry.box", k, box[k], positive=True) for k in ("width", "height", "spacing"))
-        layers = table.get("layers", ())
-        if not all(isinstance(x, list) and len(x) == 2 and isinstance(x[0], str) for x in layers):
+        layers = table.get("layers", [])
+        if not isinstance(layers, list) or not all(isinstance(x, list) and len(x) == 2 and isinstance(x[0], str)
+                                                   for x in layers):
             raise r.error("geometry", "layers", "must be [[name, thickness], ...] top down")
         return mesh_layout(rectangle_mesh(w, h, s, [(n, r.number("geometry", "layers", t, positive=True))
                                                     for n, t in layers]))
@@ -202,6 +202,8 @@ def _params(r, table, regions):
 
 
 def _boundaries(r, table, lay):
+    from .scenes.mesh import _plate
+
     fixed, drained, pressure, plates = {}, [], {}, {}
     for name, conditions in table.items():
         where = f"boundaries.{name}"
@@ -230,9 +232,15 @@ def _boundaries(r, table, lay):
             r.known(f"{where}.plate", spec, PLATE)
             if "force" not in spec:
                 raise r.error(f"{where}.plate", "force", "missing: the plate's force [N/m in 2-D, N in 3-D]")
+            if spec.get("tangential", "free") not in ("free", "fixed"):
+                raise r.error(f"{where}.plate", "tangential", f"{spec['tangential']!r} must be \"free\" or \"fixed\"")
             plates[name] = {"force": r.number(f"{where}.plate", "force", spec["force"]),
                             "history": r.history(f"{where}.plate", "history", spec.get("history", "step")),
                             "tangential": spec.get("tangential", "free")}
+            try:
+                _plate(lay, name, plates[name])  # its normal along an axis
+            except ValueError as err:
+                raise r.error(where, "plate", str(err)) from None
             if "pressure" in conditions:
                 raise r.error(where, "plate", "a plate and a pressure on one boundary: the plate carries the load")
     # a plate's normal component fixed on any of its nodes (by this or another boundary) contradicts it
@@ -246,6 +254,37 @@ def _boundaries(r, table, lay):
                 raise r.error(where, "fixed", f"fixes {axis} on nodes of the plate on {name!r}, which moves along "
                               f"{axis}: a plate and a fixed or prescribed component contradict each other")
     return {"fixed": fixed, "drained": tuple(drained), "pressure": pressure, "plates": plates}
+
+
+def _run(r, table):
+    """The [run] table, checked: names of integrators and stabilizations, positive numbers."""
+    from . import integrators, stabilization
+
+    if not isinstance(table, dict):
+        raise r.error("run", None, "must be a table")
+    run = dict(table)
+    r.known("run", run, RUN_SIMULATE | RUN_SCENE)
+    if "t_end" not in run:
+        raise r.error("run", "t_end", "missing: the simulated time [s]")
+    for key in ("t_end", "dt", "dt_factor"):
+        if key in run:
+            run[key] = r.number("run", key, run[key], positive=True)
+    for key in ("record_every", "remap_every", "neighbor_every"):
+        if key in run:
+            value = run[key]
+            if isinstance(value, bool) or not isinstance(value, int) or value < (1 if key == "record_every" else 0):
+                raise r.error("run", key, f"{value!r} must be a whole number >= {1 if key == 'record_every' else 0}")
+    for key, registry in (("integrator", integrators), ("stabilization", stabilization)):
+        if key in run:
+            try:
+                registry.get(run[key])
+            except (ValueError, TypeError) as err:
+                raise r.error("run", key, str(err)) from None
+    if "snapshot_times" in run:
+        if not isinstance(run["snapshot_times"], list):
+            raise r.error("run", "snapshot_times", "must be a list of times [s]")
+        run["snapshot_times"] = [r.number("run", "snapshot_times", v) for v in run["snapshot_times"]]
+    return run
 
 
 def _probes(r, table, lay):

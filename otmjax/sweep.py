@@ -23,6 +23,7 @@ from jaxtyping import Array, Float
 
 from . import stabilization as _stabilization
 from .params import Params, field_names
+from .regions import split_name
 from .scene import Scene
 from .simulate import simulate
 from .step import build_model, initial_state
@@ -73,8 +74,9 @@ def batch_params(params: Params, *, mode: str = "grid", **values) -> Params:
 
 
 def batched_fields(params: Params) -> tuple[list[str], int]:
-    """The names of the leaves with a leading batch axis and the batch size B (they must agree)."""
-    sizes = {name: jnp.shape(getattr(params, name)) for name in field_names()}
+    """The names of the leaves with a leading batch axis and the batch size B (they must agree); a region's
+    value is named "k@clay"."""
+    sizes = {name: jnp.shape(params.get(name)) for name in params.names()}
     names = [name for name, shape in sizes.items() if len(shape) > 0]
     if not names:
         raise ValueError("params has no batched field: build one with batch_params(params, k=[...])")
@@ -90,7 +92,7 @@ def batched_fields(params: Params) -> tuple[list[str], int]:
 def members(params: Params) -> list[Params]:
     """The batch as a list of scalar Params."""
     names, size = batched_fields(params)
-    return [params.replace(**{name: getattr(params, name)[i] for name in names}) for i in range(size)]
+    return [params.replace(**{name: params.get(name)[i] for name in names}) for i in range(size)]
 
 
 def time_step(scene: Scene, params_list, sim_kwargs: dict) -> float:
@@ -105,10 +107,12 @@ def time_step(scene: Scene, params_list, sim_kwargs: dict) -> float:
     if not factor > 0:
         raise ValueError(f"dt_factor = {factor!r} must be > 0")
     params_list = list(params_list)
-    varying = {name for name in field_names() if len({float(getattr(p, name)) for p in params_list}) > 1}
-    if varying <= {"k", "tau0", "load"}:
-        params_list = [params_list[0].replace(k=max(float(p.k) for p in params_list),
-                                              tau0=max(float(p.tau0) for p in params_list))]
+    names = list(dict.fromkeys(n for p in params_list for n in p.names()))
+    varying = {name for name in names if len({float(p.get(name)) for p in params_list}) > 1}
+    if {split_name(name)[0] for name in varying} <= {"k", "tau0", "load"}:  # k@clay too: the largest of each
+        raise_ = [name for name in names if split_name(name)[0] in ("k", "tau0")]
+        params_list = [params_list[0].replace(**{name: max(float(p.get(name)) for p in params_list)
+                                                 for name in raise_})]
     stab = _stabilization.get(sim_kwargs.get("stabilization", _SIMULATE_DEFAULTS["stabilization"]))
     bound = min(critical_time_step(scene, p) for p in params_list)
     for p in params_list:
@@ -191,7 +195,7 @@ def sweep(scene: Scene, params_batch: Params, *, probes=None, devices=None, **si
         step and failed check in ``info["diverged"]`` / ``info["diverged_at"]`` (checked in the graph).
     """
     names, size, probes, base, kwargs = _prepare(scene, params_batch, probes, sim_kwargs)
-    leaves = {name: jnp.asarray(getattr(params_batch, name)) for name in names}
+    leaves = {name: jnp.asarray(params_batch.get(name)) for name in names}
     (times, records), timing = _run_batched(_member_run(scene, base, probes, kwargs), leaves, size, devices)
     info = _info(kwargs, times[0], records, size, timing, params_batch)
     return SweepResult(params_batch, times[0], records, None, info)
@@ -206,11 +210,12 @@ def sensitivities(scene: Scene, params_batch: Params, *, wrt=("k", "tau0"), log:
     Returns a ``SweepResult`` with ``sensitivities[probe][field] (B, n)`` [Pa per unit of the field].
     """
     wrt = (wrt,) if isinstance(wrt, str) else tuple(wrt)
-    unknown = sorted(set(wrt) - set(field_names()))
+    unknown = sorted(name for name in wrt if split_name(name)[0] not in field_names())
     if unknown:
-        raise ValueError(f"unknown parameter(s) {unknown} in wrt; valid names are {field_names()}")
+        raise ValueError(f"unknown parameter(s) {unknown} in wrt; valid names are {field_names()} "
+                         "(or 'field@region')")
     names, size, probes, base, kwargs = _prepare(scene, params_batch, probes, sim_kwargs)
-    leaves = {name: jnp.broadcast_to(jnp.asarray(getattr(params_batch, name)), (size,))
+    leaves = {name: jnp.broadcast_to(jnp.asarray(params_batch.get(name)), (size,))
               for name in dict.fromkeys(names + list(wrt))}
     run = _member_run(scene, base, probes, kwargs)
 
@@ -240,7 +245,7 @@ def _info(kwargs, times, records, size, timing, params_batch):
     diverged_at, batch = [], members(params_batch)
     for i in np.nonzero(status)[0]:
         step = int(failed_step[i])
-        values = {name: float(getattr(batch[i], name)) for name in batched_fields(params_batch)[0]}
+        values = {name: float(batch[i].get(name)) for name in batched_fields(params_batch)[0]}
         diverged_at.append({"member": int(i), "step": step, "t": step * kwargs["dt"],  # members start at rest
                             "check": check_name(status[i]), "params": values})
     report = "; ".join(f"member {d['member']} ({', '.join(f'{k}={v:.4g}' for k, v in d['params'].items())}) "

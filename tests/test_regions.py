@@ -176,7 +176,7 @@ def test_bad_region_inputs_are_refused_with_their_names():
         params.replace(**{"k@clay": -1.0})
     with pytest.raises(ValueError, match="the scene's, not a region's"):
         params.replace(**{"load@clay": 1.0})
-    with pytest.raises(ValueError, match="psi = 30.0 exceeds phi = 20.0 in region 'clay'"):
+    with pytest.raises(ValueError, match="psi@clay = 30.0 exceeds phi@clay = 20.0"):
         params.replace(**{"psi@clay": 30.0})
     with pytest.raises(ValueError, match="not on a node row"):
         scenes.get("terzaghi", height=H, layers=(("clay", 1.1), ("sand", 2.9)))
@@ -209,3 +209,32 @@ def test_both_layers_k_are_recovered_from_pw_and_settlement_curves_from_five_tim
     # the bar: each to 3 % (measured: 0.002 % and 0.2 %, 35 steps)
     assert float(cal.params.get("k@clay")) == pytest.approx(1e-4, rel=0.03)
     assert float(cal.params.get("k@sand")) == pytest.approx(3e-4, rel=0.03)
+
+
+def test_a_sweep_over_a_layers_k_equals_separate_runs():
+    scene, params = scenes.get("terzaghi", height=H, spacing=0.5, layers=LAYERS)
+    values = [1e-4, 3e-4]
+    res = otmjax.sweep(scene, otmjax.batch_params(params, **{"k@clay": values}), t_end=0.05, dt=2e-4)
+    for i, k in enumerate(values):
+        one = otmjax.simulate(scene, params.replace(**{"k@clay": k}), t_end=0.05, dt=2e-4)
+        # vmapped vs one run: the same program batched, equal to round-off
+        np.testing.assert_allclose(res.probes["z=1"]["pw"][i], one.probes["z=1"]["pw"], rtol=1e-10, atol=1e-9)
+    assert abs(float(res.probes["z=1"]["pw"][0, -1] - res.probes["z=1"]["pw"][1, -1])) > 1.0  # k matters
+
+
+def test_a_layered_run_resumes_from_its_state_file_and_a_changed_layer_value_is_named(tmp_path):
+    from otmjax.io import load_checkpoint, save_state
+
+    scene, params = scenes.get("terzaghi", height=H, spacing=0.5, layers=LAYERS,
+                               layer_materials={"sand": DruckerPrager(in_plane=True)})
+    params = params.replace(**{"k@clay": 1e-4, "cohesion@sand": 1e9})
+    # one dt (250 and 500 steps) and one chunk length: one compiled chunk for the three runs
+    whole = otmjax.simulate(scene, params, t_end=0.1, dt=2e-4, chunk=50)
+    half = otmjax.simulate(scene, params, t_end=0.05, dt=2e-4, chunk=50)
+    path = tmp_path / "state.h5"
+    save_state(path, half.final, scene=scene, params=params, dt=half.info["dt"])
+    rest = otmjax.simulate(scene, params, t_end=0.1, initial_state=load_checkpoint(path), chunk=50)
+    # the per-region history (a tuple: () for the clay, Drucker-Prager's for the sand) round-trips
+    np.testing.assert_allclose(rest.probes["z=1"]["pw"][-1], whole.probes["z=1"]["pw"][-1], rtol=1e-12)
+    with pytest.raises(ValueError, match=r"k@clay: 0.0001 in the file, 0.0002 now"):
+        otmjax.simulate(scene, params.replace(**{"k@clay": 2e-4}), t_end=0.1, initial_state=load_checkpoint(path))

@@ -90,6 +90,12 @@ BAD = [  # (edit of GOOD, the table and key the message must name, what it says)
     (("\"mid\" = [0.25, 0.5]", "\"mid\" = [2.0, 0.5]"), r"\[probes\] mid: \[2.0, 0.5\] lies outside", "a probe outside"),
     (("fixed = \"xy\"", "fixed = \"xq\""), r"\[boundaries.base\] fixed: 'xq'", "a bad component"),
     (("[run]", "[run"), r"not valid TOML", "a TOML syntax error"),
+    (("history = \"ramp:0.1\" }", "history = \"ramp:0.1\", tangential = \"fix\" }"),
+     r"\[boundaries.top.plate\] tangential: 'fix' must be", "a bad tangential condition"),
+    (("t_end = 0.1", "t_end = 0.1\nintegrator = \"euler\""), r"\[run\] integrator: unknown integrator 'euler'",
+     "an unknown integrator"),
+    (("t_end = 0.1", "t_end = 0.1\ndt = -1e-4"), r"\[run\] dt: -0.0001 must be > 0", "a negative dt"),
+    (("layers = [[\"clay\", 0.5], [\"sand\", 0.5]]", "layers = 5"), r"\[geometry\] layers: must be", "layers not a list"),
     (("layers = [[\"clay\", 0.5], [\"sand\", 0.5]]", "layers = [[\"clay\", 0.4], [\"sand\", 0.6]]"),
      r"\[geometry\] box: layer interface at elevation 0.6 m is not on a grid line", "a layer off the grid"),
 ]
