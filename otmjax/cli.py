@@ -45,8 +45,8 @@ def _parser():
     r.add_argument("--tau0", type=float, default=None, help="stabilization factor τ0 of α = τ0 h/(ρ Vc)")
     r.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="override a Params field or a scene option (repeatable), e.g. --set k=1e-12")
-    r.add_argument("--dt-factor", type=float, default=None, help="time step as a fraction of the CFL bound "
-                   "(default: 0.8, or the scene file's)")
+    r.add_argument("--dt-factor", type=float, default=None, help="time step as a fraction of the CFL bound, or the "
+                   "scene file's (default: 0.8)")
     r.add_argument("--dt", type=float, default=None, help="time step [s] (instead of --dt-factor)")
     r.add_argument("--dtype", choices=("float32", "float64"), default="float64")
     r.add_argument("--out", default=None, help="write the result to this HDF5 file")

@@ -120,7 +120,7 @@ def _check_name(name: str) -> tuple[str, str | None]:
 
     field, region = split_name(name)
     if field not in field_names():
-        raise ValueError(f"unknown parameter {name!r}; valid names are {field_names()} "
+        raise ValueError(f"unknown parameter(s) [{name!r}]; valid names are {field_names()} "
                          f"(or 'field@region' for a region's own value)")
     if region is not None and field not in REGION_FIELDS:
         raise ValueError(f"parameter {name!r}: {field} is the scene's, not a region's; a region may set "

@@ -112,6 +112,7 @@ def test_calibrate_names_a_scene_mismatch_and_a_state_file(tmp_path, capsys):
     assert "is an otmjax state file" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # ~45 s on 2 cores (the reverse-mode compile); the CSV reader's errors are tested below
 def test_calibrate_reads_a_csv_of_pw_and_settlement_series_and_fits_a_layers_k(tmp_path, capsys):
     """The CSV path end to end: data written from a run with k@clay = 1e-4, the fit from 2x off moves k@clay
     towards it (a few steps: this checks the plumbing; tests/test_regions.py checks the recovery)."""
@@ -123,17 +124,19 @@ def test_calibrate_reads_a_csv_of_pw_and_settlement_series_and_fits_a_layers_k(t
     from otmjax import scenes
 
     jax.config.update("jax_enable_x64", True)
-    opts = ["--set", "height=2.0", "--set", "spacing=0.5", "--set", "layers=(('clay', 1.0), ('sand', 1.0))"]
-    scene, params = scenes.get("terzaghi", height=2.0, spacing=0.5, layers=(("clay", 1.0), ("sand", 1.0)))
-    res = otmjax.simulate(scene, params.replace(**{"k@clay": 1e-4}), t_end=0.1)
-    rows = ["t,z=1,z=0.25:settlement"] + [f"{float(t):.17g},{float(p):.17g},{-float(u):.17g}" for t, p, u in
-                                          zip(res.times[4::5], res.probes["z=1"]["pw"][4::5],
-                                              res.probes["z=0.25"]["u"][4::5, 1])]
+    opts = ["--set", "height=1.0", "--set", "width=0.5", "--set", "spacing=0.25", "--set",
+            "layers=(('clay', 0.5), ('sand', 0.5))", "--set", "probe_depths=(0.25, 0.5)"]
+    scene, params = scenes.get("terzaghi", height=1.0, width=0.5, spacing=0.25, layers=(("clay", 0.5), ("sand", 0.5)),
+                               probe_depths=(0.25, 0.5))
+    res = otmjax.simulate(scene, params.replace(**{"k@clay": 1e-4}), t_end=0.05)
+    rows = ["t,z=0.5,z=0.25:settlement"] + [f"{float(t):.17g},{float(p):.17g},{-float(u):.17g}" for t, p, u in
+                                            zip(res.times[4::5], res.probes["z=0.5"]["pw"][4::5],
+                                                res.probes["z=0.25"]["u"][4::5, 1])]
     csv = tmp_path / "measured.csv"
     csv.write_text("\n".join(rows) + "\n")
     out = tmp_path / "fit.json"
     code = cli.main(["calibrate", "terzaghi", *opts, "--data", str(csv), "--fit", "k@clay", "--start", "k@clay=2e-4",
-                     "--steps", "3", "--weight", "z=0.25:settlement=0.5", "--out", str(out)])
+                     "--steps", "2", "--weight", "z=0.25:settlement=0.5", "--out", str(out)])
     assert code == 0, capsys.readouterr().err
     summary = json.loads(out.read_text())
     assert summary["start"]["k@clay"] == 2e-4

@@ -37,10 +37,10 @@ def test_notebook_calls_match_the_api(path):
                 assert not unknown, f"{path.name}: {node.func.attr}() takes no {unknown}"
 
 
-# the calibration notebook runs in the default suite so the notebooks' API never rots (the static check
-# above reads every notebook); the sensitivity notebook (~90 s on 2 cores) is slow
-@pytest.mark.parametrize("path", [pytest.param(p, marks=pytest.mark.slow) if p.name == "sensitivity.ipynb" else p
-                                  for p in NOTEBOOKS], ids=lambda p: p.name)
+# slow (~75 and ~90 s on 2 cores); the static check above keeps every notebook's calls to otmjax valid in the
+# default suite
+@pytest.mark.slow
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
 def test_notebook_runs(path):
     notebook = nbformat.read(path, as_version=4)
     start = time.perf_counter()

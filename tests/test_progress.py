@@ -35,7 +35,8 @@ def test_a_host_run_updates_the_meter_at_every_chunk_and_at_the_end():
     assert meter.steps == [*range(100, n, 100), n] and meter.closed == 1
 
 
-@pytest.mark.parametrize("transform", ["jit", "vmap"])  # grad: test_robust.py::test_grad_with_progress
+# grad: test_robust.py::test_grad_with_progress; vmap slow (~30 s on 2 cores)
+@pytest.mark.parametrize("transform", ["jit", pytest.param("vmap", marks=pytest.mark.slow)])
 def test_a_traced_run_updates_the_meter_from_the_graph_and_gives_the_same_numbers(transform):
     dt = otmjax.simulate(SCENE, PARAMS, t_end=T_END, snapshot_times=()).info["dt"]
     n = round(T_END / dt)

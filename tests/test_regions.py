@@ -120,11 +120,11 @@ def test_a_two_layer_column_follows_the_layered_consolidation_reference():
 def test_per_region_values_equal_to_the_scene_wide_ones_reproduce_the_single_law_run():
     scene, params = scenes.get("terzaghi", height=H, spacing=0.5, layers=LAYERS)
     plain, _ = scenes.get("terzaghi", height=H, spacing=0.5)
-    a = otmjax.simulate(plain, params, t_end=0.3)
+    a = otmjax.simulate(plain, params, t_end=0.1)
     # E@sand forces the region-by-region stress path, n0@clay per-point porosity, mass and storage; the
     # values equal the scene's, so the same numbers (a per-region k also switches the fluid-inertia term to
     # its weak form, step.pressure_rate: other numbers by design)
-    b = otmjax.simulate(scene, params.replace(**{"E@sand": float(params.E), "n0@clay": float(params.n0)}), t_end=0.3)
+    b = otmjax.simulate(scene, params.replace(**{"E@sand": float(params.E), "n0@clay": float(params.n0)}), t_end=0.1)
     for name in a.probes:
         np.testing.assert_array_equal(a.probes[name]["pw"], b.probes[name]["pw"])
 
@@ -136,7 +136,7 @@ def test_regions_with_their_own_laws_give_each_point_its_laws_stress():
     scene, params = scenes.get("terzaghi", height=H, spacing=0.5, layers=LAYERS,
                                layer_materials={"clay": NeoHookean(), "sand": dp})
     params = params.replace(cohesion=1e9)
-    res = otmjax.simulate(scene, params, t_end=0.3)
+    res = otmjax.simulate(scene, params, t_end=0.1)
     clay_h, sand_h = res.final.history
     labels = np.asarray(scene.point_region)
     assert clay_h == () and sand_h.eps_p.shape == (int(np.sum(labels == 1)),)
@@ -147,25 +147,30 @@ def test_regions_with_their_own_laws_give_each_point_its_laws_stress():
         F = Hp + jnp.eye(2)
         # from the undeformed state in one increment (bᵉ = F I Fᵀ): the elastic response at F
         want = law.plane_strain_stress_h(params, Hp, F, law.init_history(int(mine.sum()), Hp.dtype))[0]
-        assert np.abs(tau[mine]).max() > 10.0  # loaded (85 Pa at 0.3 s): the comparison is not of zeros
+        assert np.abs(tau[mine]).max() > 5.0  # loaded (~30 Pa at 0.1 s): the comparison is not of zeros
         np.testing.assert_allclose(tau[mine], np.asarray(want), rtol=1e-9, atol=1e-9 * np.abs(tau).max())
 
 
-@pytest.mark.parametrize("name", ["k@clay", "E@sand"])
-def test_the_gradient_with_respect_to_a_layer_parameter_matches_central_differences(name):
+def test_the_gradient_with_respect_to_layer_parameters_matches_central_differences():
     scene, params = _two_layer_scene(spacing=0.5)
-    v0 = float(params.get(name))
+    names = ("k@clay", "E@sand")
+    v0 = [float(params.get(name)) for name in names]
 
-    def loss(v):
-        res = otmjax.simulate(scene, params.replace(**{name: v}), t_end=0.2, stabilization="none", dt=2e-4)
+    def loss(*values):
+        res = otmjax.simulate(scene, params.replace(**dict(zip(names, values))), t_end=0.2, stabilization="none",
+                              dt=2e-4)
         return sum(res.probes[f"z={z:g}"]["pw"].sum() for z in (0.75, 2.75))
 
-    grad = float(jax.grad(loss)(v0))
-    h = 1e-4 * v0
-    fd = (float(loss(v0 + h)) - float(loss(v0 - h))) / (2 * h)
-    # central differences at h = 1e-4 v: truncation ~(h/v)² ~ 1e-8, round-off ~ 1e-16/1e-4: both < 1e-5
-    assert grad == pytest.approx(fd, rel=1e-5)
-    assert abs(grad) > 0
+    grads = jax.grad(loss, argnums=(0, 1))(*v0)
+    for j, (name, g) in enumerate(zip(names, grads)):
+        h = 1e-4 * v0[j]
+        up, down = list(v0), list(v0)
+        up[j] += h
+        down[j] -= h
+        fd = (float(loss(*up)) - float(loss(*down))) / (2 * h)
+        # central differences at h = 1e-4 v: truncation ~(h/v)² ~ 1e-8, round-off ~ 1e-16/1e-4: both < 1e-5
+        assert float(g) == pytest.approx(fd, rel=1e-5), name
+        assert abs(float(g)) > 0
 
 
 def test_bad_region_inputs_are_refused_with_their_names():

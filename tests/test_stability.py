@@ -18,8 +18,10 @@ def rho(integrator, stabilization, cfl):
     return spectral_radius(SCENE, PARAMS, integrator=integrator, stabilization=stabilization, cfl=cfl)
 
 
-# slow: ~70 s each on 2 cores (a dense Jacobian's eigenvalues); CFL 0.8, adaptive and none stay in the default suite
-@pytest.mark.parametrize("cfl", [pytest.param(0.2, marks=pytest.mark.slow), 0.8])
+# slow: ~60 s each on 2 cores (a dense Jacobian's eigenvalues); the leapfrog's none and adaptive stay in the
+# default suite, and test_column checks the paper scheme's failure by simulation
+@pytest.mark.slow
+@pytest.mark.parametrize("cfl", [0.2, 0.8])
 def test_paper_predictor_corrector_unstabilized_grows(cfl):
     # E.4 item 1: one undamped pressure mode grows by sqrt(1 + (ω dt)²) with ω dt ≤ CFL for the highest
     # mode, so 1 < ρ ≤ sqrt(1 + CFL²); measured 1.0149 at 0.2 and 1.216 at 0.8 (E.4's 1-D: 1.0198 / 1.28).
