@@ -41,7 +41,8 @@ class Result(eqx.Module):
 
     ``times (n,)``; ``probes[name] = {"pw": (n,), "u": (n, d)}`` at every recorded step;
     ``snapshots``: list of dicts (t, nodes_x, nodes_u, nodes_pw, points_x, points_pw, points_sigma_eff
-    and points_sigma_total (P, d, d) [Pa, tension positive], points_J, points_eps_p); ``final``: the last ``State`` (pass it as ``simulate(initial_state=...)`` to go on);
+    and points_sigma_total (P, d, d) [Pa, tension positive], points_J, points_eps_p); ``final``: the last
+    ``State`` (pass it as ``simulate(initial_state=...)`` to go on);
     ``info``: run metadata (dt, n_steps, t_start, first_step, wall time, integrator, stabilization,
     diverged_at, report); ``saved``: what ``SaveAt(fn=...)`` recorded at the same steps as ``times``;
     ``plates[name] = {"displacement": (n,), "force": (n,)}`` of each rigid plate (``otmjax.plates``).
@@ -102,7 +103,7 @@ def _snapshot(model, s: State) -> dict:
         "points_x": np.asarray(s.xp), "points_pw": np.asarray(pw_p),
         # Cauchy stresses (tension positive) [Pa]: effective σ' and total σ = σ' − pw I
         "points_sigma_eff": np.asarray(s.sigma),
-        "points_sigma_total": np.asarray(s.sigma - pw_p[:, None, None] * jnp.eye(s.sigma.shape[-1], dtype=s.sigma.dtype)),
+        "points_sigma_total": np.asarray(s.sigma - pw_p[:, None, None] * jnp.eye(s.sigma.shape[-1], dtype=s.pw.dtype)),
         "points_J": np.asarray(s.J), "points_eps_p": np.asarray(s.eps_p),
     }
 

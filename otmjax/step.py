@@ -406,7 +406,7 @@ def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw, veloci
         # κ jumps between regions: the fluid-inertia part -κρw ü of the Darcy flux in weak form, ∇N·(-κρw ü),
         # as Galerkin u-p codes write it. The paper's N κρw div ü drops ρw ü·∇κ at the jump; on a clay-over-
         # sand column that drove a growing oscillation (error 10 → 180 Pa from 1 to 4 s at h = 0.25 m;
-        # with this form below 10 Pa, tests/test_regions.py).
+        # with this form below 12 Pa and bounded, tests/test_regions.py).
         flux = flux - kappa * params.rho_w * upw.interpolate(s.N, s.nbr, a)
         c_acc = 0.0
     else:

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import otmjax
 from otmjax import scenes
@@ -29,6 +30,7 @@ def test_weight_matches_its_definition_and_is_zero_and_smooth_at_rest():
     assert float(tangent) == 0.0
 
 
+@pytest.mark.slow  # ~30 s
 def test_full_during_waves():
     # At 0.05 s the column rings with the undrained waves the stabilization exists for: K ~ U_w, W ≈ 1
     # (measured 1.0). Its fading in consolidation (W < 0.1 at 7.5 s) is checked by the slow 7.5 s run

@@ -16,6 +16,7 @@ def test_policies_by_name_and_bad_ones_refused():
         get("foo")
 
 
+@pytest.mark.slow  # ~45 s; make_step wraps the step every simulate test runs
 def test_a_loop_of_ones_own_over_make_step_gives_simulates_numbers():
     scene, params = scenes.get("consolidation", height=2.0, spacing=0.25)
     res = otmjax.simulate(scene, params, t_end=0.01, snapshot_times=())

@@ -1,6 +1,7 @@
 """The reference solutions themselves, checked against the PDE they solve and known values."""
 
 import numpy as np
+import pytest
 
 from otmjax import analytic
 
@@ -26,6 +27,7 @@ def _crank_nicolson(t_end, nz=201, nt=4000):
     return z, p
 
 
+@pytest.mark.slow  # ~30 s; the ramp solution is checked against the column runs by default
 def test_ramp_matches_finite_differences():
     # second-order FD (dz = 0.05 m, dt = 2.5e-4 s) of the same PDE agrees to 8e-6 of the load (measured);
     # 1e-4 of the load leaves room for that discretisation error and fails any wrong factor or mode.

@@ -76,6 +76,7 @@ def test_one_scatter_assembly_matches_a_loop():
     assert np.abs(out - ref).max() < 1e-13
 
 
+@pytest.mark.slow  # ~45 s; every simulate test runs the one-compilation runner
 def test_one_compilation_chunk_runner_matches_the_scan():
     # simulate (not traced) runs chunks as a while loop of traced length; reverse mode uses lax.scan. Same
     # formulas, compiled apart: rounding differs, and the LME Newton's early exit (|r| < 1e-10 m) turns a
@@ -160,6 +161,7 @@ def test_sums_read_by_node_match_the_scatters():
     assert bool(upw.by_node(N, dN, nbr, mask, n, width - 1)[1])
 
 
+@pytest.mark.slow  # ~30 s; the column (never re-searched, read by node) is verified against Terzaghi by default
 def test_a_scene_that_never_remaps_sums_by_node_with_the_result_of_the_scatters():
     # A scene that never re-maps reads its sums into nodes by node (upw.node_sums); reference: the same
     # model with the scatters (by_node_width 0). Same sums in another order, 100 steps of the leapfrog with

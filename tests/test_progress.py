@@ -35,8 +35,9 @@ def test_a_host_run_updates_the_meter_at_every_chunk_and_at_the_end():
     assert meter.steps == [*range(100, n, 100), n] and meter.closed == 1
 
 
-# grad: test_robust.py::test_grad_with_progress; vmap slow (~30 s on 2 cores)
-@pytest.mark.parametrize("transform", ["jit", pytest.param("vmap", marks=pytest.mark.slow)])
+# grad: test_robust.py::test_grad_with_progress (slow too)
+@pytest.mark.slow  # ~40 s each on 2 cores; the host-run progress tests stay in the default suite
+@pytest.mark.parametrize("transform", ["jit", "vmap"])
 def test_a_traced_run_updates_the_meter_from_the_graph_and_gives_the_same_numbers(transform):
     dt = otmjax.simulate(SCENE, PARAMS, t_end=T_END, snapshot_times=()).info["dt"]
     n = round(T_END / dt)

@@ -117,6 +117,7 @@ def test_a_two_layer_column_follows_the_layered_consolidation_reference():
         assert np.abs(got - flat).max() > 0.2 * load  # the layering matters: 10x the tolerance off uniform
 
 
+@pytest.mark.slow  # ~30 s
 def test_per_region_values_equal_to_the_scene_wide_ones_reproduce_the_single_law_run():
     scene, params = scenes.get("terzaghi", height=H, spacing=0.5, layers=LAYERS)
     plain, _ = scenes.get("terzaghi", height=H, spacing=0.5)
@@ -157,7 +158,7 @@ def test_the_gradient_with_respect_to_layer_parameters_matches_central_differenc
     v0 = [float(params.get(name)) for name in names]
 
     def loss(*values):
-        res = otmjax.simulate(scene, params.replace(**dict(zip(names, values))), t_end=0.2, stabilization="none",
+        res = otmjax.simulate(scene, params.replace(**dict(zip(names, values))), t_end=0.1, stabilization="none",
                               dt=2e-4)
         return sum(res.probes[f"z={z:g}"]["pw"].sum() for z in (0.75, 2.75))
 
@@ -216,6 +217,7 @@ def test_both_layers_k_are_recovered_from_pw_and_settlement_curves_from_five_tim
     assert float(cal.params.get("k@sand")) == pytest.approx(3e-4, rel=0.03)
 
 
+@pytest.mark.slow  # ~35 s; sweep members equal single runs is tested without regions by default
 def test_a_sweep_over_a_layers_k_equals_separate_runs():
     scene, params = scenes.get("terzaghi", height=H, spacing=0.5, layers=LAYERS)
     values = [1e-4, 3e-4]

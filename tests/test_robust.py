@@ -140,6 +140,7 @@ def test_progress_prints_between_chunks(base, capsys):
     assert f"step {STEPS}/{STEPS}" in err and "steps/s" in err and "ETA" in err
 
 
+@pytest.mark.slow  # ~30 s; the jit progress test and the gradient tests cover both halves
 def test_grad_with_progress(capsys):
     scene, params, dt = base_scene()
 

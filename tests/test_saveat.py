@@ -23,6 +23,7 @@ def final_reaction(t_end, params=PARAMS):
                                      params, res.final))
 
 
+@pytest.mark.slow  # ~30 s; test_the_saved_reaction_is_differentiable records it by default
 def test_the_reaction_is_recorded_at_every_record_step_as_separate_runs_give_it():
     res = simulate(SCENE, PARAMS, t_end=0.1, dt=DT, saveat=SaveAt(every=10, fn=reaction_force))
     saved = np.asarray(res.saved)
@@ -34,6 +35,7 @@ def test_the_reaction_is_recorded_at_every_record_step_as_separate_runs_give_it(
         np.testing.assert_allclose(saved[row], final_reaction(t_end), rtol=1e-12, atol=1e-9 * abs(saved[-1, 1]))
 
 
+@pytest.mark.slow  # ~75 s on 2 cores (reverse mode through the cut); test_plastic_gradients (slow) and the saveat records tests
 def test_the_saved_reaction_is_differentiable():
     def saved_force(c):
         res = traced_run(SCENE, PARAMS.replace(cohesion=c), t_end=0.05, dt=DT, saveat=SaveAt(fn=reaction_force))

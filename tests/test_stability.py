@@ -35,12 +35,14 @@ def test_dme_as_printed_is_worse_than_none():
     assert rho("predictor-corrector", "dme", 0.8) > rho("predictor-corrector", "none", 0.8) + 0.1
 
 
+@pytest.mark.slow  # ~85 s on 2 cores: a dense Jacobian; a non-default strategy
 def test_stable_pairing_is_stable_inside_its_window():
     # E.4 item 2: at CFL 0.2 the stable pairing is stable for τ0 in 0.1-1 (here 0.25)
     assert rho("predictor-corrector", "stable-pairing", 0.2) <= STABLE
 
 
-@pytest.mark.parametrize("stabilization", ["none", pytest.param("projection", marks=pytest.mark.slow), "adaptive"])
+@pytest.mark.parametrize("stabilization", [pytest.param(s, marks=pytest.mark.slow) for s in ("none", "projection")]
+                         + ["adaptive"])  # the default's claim stays in the default suite (~60 s each)
 def test_leapfrog_is_stable_at_cfl_0_8(stabilization):
     # E.4 item 4: the staggered ordering is stable without stabilization, and ours keeps it stable
     # (the adaptive one is linearized fully on, W = 1: its weight only scales that operator down)
