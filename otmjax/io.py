@@ -5,11 +5,9 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import hashlib
 import importlib
 import json
 import os
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from xml.etree import ElementTree as ET
@@ -21,6 +19,7 @@ import numpy as np
 
 from . import __version__
 from .saveat import leaf_names
+from .scene import fingerprint as scene_fingerprint
 
 
 class OutputPathError(ValueError):
@@ -233,34 +232,6 @@ def _data_item(parent, dataset, h5_ref):
     item = ET.SubElement(parent, "DataItem", Dimensions=" ".join(map(str, dataset.shape)), NumberType=kind,
                          Precision=str(dataset.dtype.itemsize), Format="HDF")
     item.text = f"{h5_ref}:{dataset.name}"
-
-
-# Scene fields added after state files were first written: left out of the fingerprint when unused
-_ADDED_SCENE_FIELDS = ("regions", "point_region", "region_materials", "plates")
-
-
-def scene_fingerprint(scene) -> str:
-    """A short hash of everything that defines ``scene``: its arrays, its static fields (material law,
-    load history, probes, cadences) but t_end and snapshot_times. Two scenes with the same fingerprint
-    pose the same problem."""
-    digest = hashlib.sha256()
-    for fld in dataclasses.fields(scene):
-        if fld.name in ("t_end", "snapshot_times"):  # when a run ends and what it saves: not the problem
-            continue
-        value = getattr(scene, fld.name)
-        if fld.name in _ADDED_SCENE_FIELDS and not value:  # at its default: fingerprints of older files hold
-            continue
-        digest.update(fld.name.encode())
-        if fld.name == "plates":  # static, but their nodes are arrays (a repr abbreviates them)
-            value = repr(value) + "".join(np.asarray(p.nodes).tobytes().hex() for p in value)
-        elif fld.name == "point_region" and value is not None:
-            value = np.asarray(value)
-        if isinstance(value, np.ndarray):
-            digest.update(str((value.dtype.str, value.shape)).encode())
-            digest.update(np.ascontiguousarray(value).tobytes())
-        else:  # a plain function's repr holds its address: drop it, or no two processes would agree
-            digest.update(re.sub(r" at 0x[0-9a-f]+", "", repr(value)).encode())
-    return digest.hexdigest()[:16]
 
 
 def save_state(path, state, *, scene_name: str | None = None, params=None, info=None, scene=None,
