@@ -167,3 +167,18 @@ def check(scene, params) -> None:
                 law.validate(region_params(params, name))
             except ValueError as err:
                 raise ValueError(f"region {name!r}: {err}") from None
+
+
+def layer_index(layers, height: float, elevation, rows) -> np.ndarray:
+    """The layer of each ``elevation`` for ``layers = ((name, thickness), ...)`` top down over ``height``,
+    after checking the thicknesses (> 0, summing to ``height``) and that every interface lies on one of the
+    grid's ``rows`` (elevations), so no cell straddles two layers."""
+    thickness = np.asarray([float(t) for _, t in layers])
+    if np.any(thickness <= 0) or abs(thickness.sum() - height) > 1e-9 * height:
+        raise ValueError(f"layers {list(layers)}: thicknesses must be > 0 and sum to height = {height:g} m")
+    tops = height - np.concatenate([[0.0], np.cumsum(thickness)])  # interface elevations, top down
+    rows = np.asarray(rows, float)
+    for z in tops[1:-1]:
+        if np.min(np.abs(rows - z)) > 1e-9 * height:
+            raise ValueError(f"layer interface at elevation {z:g} m is not on a grid line (rows at {rows.tolist()})")
+    return np.clip(np.searchsorted(-tops, -np.asarray(elevation), side="right") - 1, 0, len(layers) - 1)

@@ -204,7 +204,7 @@ def _params(r, table, regions):
 def _boundaries(r, table, lay):
     from .scenes.mesh import _plate
 
-    fixed, drained, pressure, plates = {}, [], {}, {}
+    fixed, drained, pressure, plates, axes = {}, [], {}, {}, {}
     for name, conditions in table.items():
         where = f"boundaries.{name}"
         if not isinstance(conditions, dict):
@@ -238,17 +238,15 @@ def _boundaries(r, table, lay):
                             "history": r.history(f"{where}.plate", "history", spec.get("history", "step")),
                             "tangential": spec.get("tangential", "free")}
             try:
-                _plate(lay, name, plates[name])  # its normal along an axis
+                axes[name] = "xyz"[_plate(lay, name, plates[name]).axis]  # its normal along an axis
             except ValueError as err:
                 raise r.error(where, "plate", str(err)) from None
             if "pressure" in conditions:
                 raise r.error(where, "plate", "a plate and a pressure on one boundary: the plate carries the load")
     # a plate's normal component fixed on any of its nodes (by this or another boundary) contradicts it
-    for name, spec in plates.items():
+    for name, axis in axes.items():
         on = lay.nodes_on(name)
         for other, comps in fixed.items():
-            _, normals = lay._facets(name)
-            axis = "xyz"[int(abs(normals.sum(axis=0)).argmax())]
             if axis in comps and (lay.nodes_on(other) & on).any():
                 where = f"boundaries.{name}" if other == name else f"boundaries.{other}"
                 raise r.error(where, "fixed", f"fixes {axis} on nodes of the plate on {name!r}, which moves along "

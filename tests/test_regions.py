@@ -184,7 +184,7 @@ def test_bad_region_inputs_are_refused_with_their_names():
         params.replace(**{"load@clay": 1.0})
     with pytest.raises(ValueError, match="psi@clay = 30.0 exceeds phi@clay = 20.0"):
         params.replace(**{"psi@clay": 30.0})
-    with pytest.raises(ValueError, match="not on a node row"):
+    with pytest.raises(ValueError, match="layer interface at elevation 2.9 m is not on a grid line"):
         scenes.get("terzaghi", height=H, layers=(("clay", 1.1), ("sand", 2.9)))
     with pytest.raises(ValueError, match="sum to height"):
         scenes.get("terzaghi", height=H, layers=(("clay", 1.0), ("sand", 2.0)))

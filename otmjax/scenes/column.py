@@ -100,18 +100,13 @@ def _layers(layers, laws: dict, material, height: float, y, ys) -> dict:
         if laws:
             raise ValueError("layer_materials given without layers")
         return {}
+    from ..regions import layer_index
+
     names = tuple(str(n) for n, _ in layers)
-    thickness = np.asarray([float(t) for _, t in layers])
-    if np.any(thickness <= 0) or abs(thickness.sum() - height) > 1e-9 * height:
-        raise ValueError(f"layers {list(layers)}: thicknesses must be > 0 and sum to height = {height:g} m")
+    point_region = layer_index(layers, height, y, ys)
     unknown = sorted(set(laws) - set(names))
     if unknown:
         raise ValueError(f"layer_materials names layer(s) {unknown} not in layers {list(names)}")
-    tops = height - np.concatenate([[0.0], np.cumsum(thickness)])  # interface elevations, top down
-    for z in tops[1:-1]:
-        if np.min(np.abs(ys - z)) > 1e-9 * height:
-            raise ValueError(f"layer interface at elevation {z:g} m is not on a node row (rows at {ys.tolist()})")
-    point_region = np.clip(np.searchsorted(-tops, -y, side="right") - 1, 0, len(names) - 1)
     region_laws = tuple(laws.get(n, material) for n in names)
     return {"regions": names, "point_region": point_region,
             "region_materials": region_laws if any(m != material for m in region_laws) else ()}

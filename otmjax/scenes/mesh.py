@@ -307,15 +307,9 @@ def rectangle_mesh(width: float, height: float, h: float, layers=()):
     cell_tag = np.full(len(tris), 10)
     groups = {"soil": 10}
     if layers:
-        thick = np.array([float(t) for _, t in layers])
-        if np.any(thick <= 0) or abs(thick.sum() - height) > 1e-9 * height:
-            raise ValueError(f"layers {list(layers)}: thicknesses must be > 0 and sum to height = {height:g} m")
-        bottoms = height - np.cumsum(thick)  # each layer's base elevation, top down
-        for z in bottoms[:-1]:
-            if abs(z / h - round(z / h)) > 1e-9:
-                raise ValueError(f"layer interface at elevation {z:g} m is not on a grid line (h = {h:g} m)")
-        centre = (np.asarray(rows) + 0.5) * h
-        layer_of = np.searchsorted(-np.concatenate([[height], bottoms[:-1]]), -centre, side="right") - 1
+        from ..regions import layer_index
+
+        layer_of = layer_index(layers, height, (np.asarray(rows) + 0.5) * h, ys)  # by the cells' centres
         groups = {str(name): 20 + k for k, (name, _) in enumerate(layers)}
         cell_tag = 20 + layer_of
     lines = np.array([e for n in names for e in sides[n]])
