@@ -20,7 +20,8 @@ import optax
 
 from .checks import check_name
 from .params import _RANGES, Params, field_names
-from .regions import REGION_FIELDS, split_name
+from .params import _check_name as check_parameter_name
+from .regions import split_name
 from .scene import Scene
 from .sweep import time_step, traced_run
 from .timestep import critical_time_step
@@ -261,14 +262,12 @@ def _check_fit(fit, scene):
         raise ValueError(f"unknown parameter(s) {unknown} in fit; valid names are {field_names()} "
                          "(or 'field@region' for a region's own value)")
     for name in fit:
-        field, region = split_name(name)
+        _, region = split_name(name)
         if region is not None:
             if region not in scene.regions:
                 raise ValueError(f"fit names {name!r}, but scene {scene.name!r} has no region {region!r} "
                                  f"(its regions: {list(scene.regions) or 'none'})")
-            if field not in REGION_FIELDS:
-                raise ValueError(f"fit names {name!r}: {field} is the scene's, not a region's; a region may set "
-                                 f"{list(REGION_FIELDS)}")
+            check_parameter_name(name)  # a field a region may set (Params' own check and message)
     if "load" in fit and scene.plates and not np.any(scene.traction) and scene.prescribed is None:
         raise ValueError(f"fit names 'load', but scene {scene.name!r} is loaded by plates, whose forces are the "
                          "scene's numbers (otmjax.plates): load moves nothing")

@@ -158,8 +158,6 @@ def _main(argv=None) -> int:
 def _scene(name: str, overrides: dict):
     """(scene, params, run options) of a built-in scene with overrides, or of a scene file (whose --set
     may name Params fields and region values: k, k@clay)."""
-    import dataclasses
-
     from . import scenes
 
     if not name.lower().endswith(".toml"):
@@ -170,8 +168,6 @@ def _scene(name: str, overrides: dict):
     scene, params, run = load(name)
     if overrides:
         params = params.replace(**{key: float(value) for key, value in overrides.items()})
-    if run.get("snapshot_times"):
-        scene = dataclasses.replace(scene, snapshot_times=tuple(run["snapshot_times"]))
     return scene, params, run
 
 

@@ -122,6 +122,8 @@ def load(path):
     probes = _probes(r, doc.get("probes", {}), lay)
     run = _run(r, doc.get("run", {}))
     scene_opts = {k: run.pop(k) for k in list(run) if k in RUN_SCENE}
+    if "snapshot_times" in run:
+        scene_opts["snapshot_times"] = tuple(run["snapshot_times"])
     from .scenes.mesh import from_mesh
 
     try:

@@ -322,9 +322,8 @@ def _accelerate(model: Model, params: Params, s: State, pw, t, lump):
     inv_m = 1.0 / s.mass[:, None]
     if not sc.plates:
         return s, jnp.where(fixed, 0.0, (f_ext - f_eff + f_pw) * inv_m), jnp.where(fixed, 0.0, f_pw * inv_m)
-    # each plate's nodes share its normal acceleration
-    acc, acc_pw = plates.constrain(sc, t, f_ext - f_eff + f_pw, f_pw, s.mass, (f_ext - f_eff + f_pw) * inv_m,
-                                   f_pw * inv_m)
+    net = f_ext - f_eff + f_pw  # each plate's nodes share its normal acceleration
+    acc, acc_pw = plates.constrain(sc, t, net, f_pw, s.mass, net * inv_m, f_pw * inv_m)
     return s, jnp.where(fixed, 0.0, acc), jnp.where(fixed, 0.0, acc_pw)
 
 
