@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from . import checks as _checks
+from . import conditions as _conditions
 from . import plates as _plates
 from .saveat import SaveAt
 
@@ -35,9 +36,11 @@ def probe_values(model, s):
 
 
 def record(model, params, s, save: SaveAt | None):
-    """One record: (t, probe pw, probe u, ``save.fn``'s pytree or (), the plates' displacement and force)."""
+    """One record: (t, probe pw, probe u, ``save.fn``'s pytree or (), the plates' displacement and force,
+    the supports' reactions)."""
     saved = () if save is None or save.fn is None else save.fn(model, params, s)
-    return (s.t, *probe_values(model, s), saved, _plates.records(model.scene, s))
+    reactions, moved = _conditions.records(model, params, s)
+    return (s.t, *probe_values(model, s), saved, {**_plates.records(model.scene, s), **moved}, reactions)
 
 
 def _one_step(integrator, model, params, s, start, dt):

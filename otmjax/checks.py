@@ -36,7 +36,7 @@ def magnitude_limits(scene, params):
     for p in scalar_views(scene, jax.lax.stop_gradient(params)):  # the largest over the regions
         load = jnp.abs(p.load)
         scales.append(1e-6 * p.constrained_modulus)
-        if np.any(scene.traction):
+        if np.any(scene.traction) or (scene.load_tractions is not None and np.any(scene.load_tractions)):
             scales.append(load)
         if scene.plates:  # a plate's force over the domain's size: a pressure
             scales.append(max(abs(plate.force) for plate in scene.plates) / size)
@@ -45,6 +45,9 @@ def magnitude_limits(scene, params):
         if scene.prescribed is not None:
             scales.append((p.constrained_modulus + p.Kw / p.n0) * load
                           * float(np.abs(scene.prescribed).max()) / size)
+        for motion in scene.motions:  # a prescribed displacement's strain over the domain, times the moduli
+            scales.append((p.constrained_modulus + p.Kw / p.n0)
+                          * max(abs(v) for v in motion.displacement if v is not None) / size)
     return 1e6 * jnp.max(jnp.stack([jnp.asarray(s, float) for s in scales])), 10.0 * size
 
 

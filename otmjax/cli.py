@@ -219,6 +219,11 @@ def _summary(scene, params, stab, res) -> None:
     if "reaction" in res.saved and len(res.times):
         force = np.asarray(res.saved["reaction"][-1])
         print(f"  reaction on the prescribed nodes at t = {float(res.times[-1]):.4g} s: {force.tolist()} N/m")
+    unit = "N/m" if scene.dim == 2 else "N"
+    for name, rec in res.plates.items():
+        print(f"  plate {name}: displacement {float(rec['displacement'][-1]):.6g} m, force {float(rec['force'][-1]):.6g} {unit}")
+    for name, force in res.reactions.items():
+        print(f"  reaction of {name}: {np.asarray(force[-1]).round(6).tolist()} {unit} (the soil on its support)")
     if info["report"]:
         print(f"otmjax: the run {info['report']}", file=sys.stderr)
 

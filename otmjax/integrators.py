@@ -5,7 +5,8 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
-from .step import lump_and_accelerate, move, prescribed_displacement, pressure_rate
+from .conditions import has_prescribed, prescribed_displacement
+from .step import lump_and_accelerate, move, pressure_rate
 
 
 def _fix(model, v):
@@ -15,10 +16,10 @@ def _fix(model, v):
 def _constrain(model, params, s, du, t1, dt):
     """Δu and velocity on constrained components: they move to the prescribed displacement at t1."""
     sc = model.scene
-    if sc.prescribed is None:
+    if not has_prescribed(sc):
         return du, None
     fixed = jnp.asarray(sc.fixed)
-    du = jnp.where(fixed, prescribed_displacement(model, params, t1) - s.u, du)
+    du = jnp.where(fixed, prescribed_displacement(sc, params, t1) - s.u, du)
     return du, jnp.where(fixed, du / dt, 0.0)
 
 

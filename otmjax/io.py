@@ -107,6 +107,8 @@ def _write_h5(path, result, params, scene) -> None:
         for name, rec in getattr(result, "plates", {}).items():  # rigid plates: one row per /time
             for key, values in rec.items():
                 f[f"plates/{name}/{key}"] = np.asarray(values)
+        for name, values in getattr(result, "reactions", {}).items():  # (n, d) per named support
+            f[f"reactions/{name}"] = np.asarray(values)
         for i, snap in enumerate(result.snapshots):
             for where in ("nodes", "points"):  # vertex ids for write_xdmf, which then only reads this file
                 ids = f"xdmf/polyvertex_{len(snap[where + '_x'])}"
@@ -130,6 +132,7 @@ class H5Result:
     snapshots: list = field(default_factory=list)
     saved: dict = field(default_factory=dict)  # /saved/<name>: what SaveAt(fn=...) recorded, one row per time
     plates: dict = field(default_factory=dict)  # /plates/<name>/{displacement,force}, one row per time
+    reactions: dict = field(default_factory=dict)  # /reactions/<name>: (n, d), one row per time
 
 
 def _open(path, mode="r"):
@@ -156,6 +159,7 @@ def read_h5(path) -> H5Result:
                 attrs[key] = json.loads(attrs[key])
         probes = {name: {k: g[k][()] for k in g} for name, g in f.get("probes", {}).items()}
         plates = {name: {k: g[k][()] for k in g} for name, g in f.get("plates", {}).items()}
+        reactions = {name: d[()] for name, d in f.get("reactions", {}).items()}
         saved = {}
         if "saved" in f:
             f["saved"].visititems(lambda name, obj: saved.update({name: obj[()]}) if isinstance(obj, h5py.Dataset)
@@ -168,7 +172,7 @@ def read_h5(path) -> H5Result:
                 for what in g[where]:
                     snap[f"{where}_{what}"] = g[where][what][()]
             snaps.append(snap)
-        return H5Result(attrs, f["time"][()], probes, snaps, saved, plates)
+        return H5Result(attrs, f["time"][()], probes, snaps, saved, plates, reactions)
 
 
 def write_xdmf(h5_path, xdmf_path=None, *, overwrite: bool = False) -> dict:

@@ -57,7 +57,7 @@ class Labels:
 
 
 def as_labels(labels):
-    return None if labels is None or isinstance(labels, Labels) else Labels(labels)
+    return labels if labels is None or isinstance(labels, Labels) else Labels(labels)
 
 
 def split_name(name: str) -> tuple[str, str | None]:

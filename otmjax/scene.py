@@ -15,6 +15,7 @@ from typing import Any
 import equinox as eqx
 import numpy as np
 
+from .conditions import check as _check_conditions
 from .loads import Ramp
 from .plates import check as _check_plates
 from .regions import as_labels
@@ -34,7 +35,9 @@ class Scene(eqx.Module):
     Regions (``otmjax.regions``): ``regions`` names them, ``point_region (P,)`` gives each point's index
     into ``regions``, and ``region_materials`` each region's law (empty: ``material`` everywhere).
     Per-region parameters live in ``Params.regions``. ``plates``: ``otmjax.plates.Plate`` s, rigid plates
-    under force control on boundary nodes.
+    under force control on boundary nodes. ``loads`` / ``load_tractions``, ``motions``, ``supports``:
+    named loads and prescribed displacements with their own histories, and the boundaries whose reaction
+    is recorded (``otmjax.conditions``; ``scenes.from_mesh`` builds them from boundary names).
     """
 
     name: str = eqx.field(static=True)
@@ -63,6 +66,12 @@ class Scene(eqx.Module):
     point_region: Any = eqx.field(static=True, default=None, converter=as_labels)  # (P,) index into ``regions``
     region_materials: tuple = eqx.field(static=True, default=())  # one law per region; () = ``material``
     plates: tuple = eqx.field(static=True, default=())  # rigid plates under force control (``otmjax.plates``)
+    # named conditions with their own histories (``otmjax.conditions``)
+    loads: tuple = eqx.field(static=True, default=())  # NamedLoad(name, history) per row of load_tractions
+    load_tractions: np.ndarray | None = None  # (L, Nn, d) nodal force per unit params.load of each named load
+    motions: tuple = eqx.field(static=True, default=())  # Motion s: prescribed displacements by name
+    supports: tuple = eqx.field(static=True, default=(), converter=lambda v: tuple(  # reactions recorded:
+        (str(name), as_labels(nodes), tuple(int(c) for c in comps)) for name, nodes, comps in v))  # (name, nodes, axes)
 
     def __check_init__(self):
         nn, d = self.nodes.shape
@@ -82,6 +91,7 @@ class Scene(eqx.Module):
                 raise ValueError(f"scene {self.name!r}: {field} has shape {tuple(got)}, expected {want}")
         self._check_regions(p)
         _check_plates(self)
+        _check_conditions(self)
         if np.any(self.volumes <= 0):
             raise ValueError(f"scene {self.name!r}: material-point volumes must be > 0")
         if self.remap_every < 0 or self.neighbor_every < 0:
@@ -131,7 +141,8 @@ class Scene(eqx.Module):
 
 
 # Scene fields added after state files were first written: left out of the fingerprint when unused
-_ADDED_SCENE_FIELDS = ("regions", "point_region", "region_materials", "plates")
+_ADDED_SCENE_FIELDS = ("regions", "point_region", "region_materials", "plates", "loads", "load_tractions",
+                       "motions", "supports")
 
 
 def fingerprint(scene) -> str:
@@ -143,11 +154,14 @@ def fingerprint(scene) -> str:
         if fld.name in ("t_end", "snapshot_times"):  # when a run ends and what it saves: not the problem
             continue
         value = getattr(scene, fld.name)
-        if fld.name in _ADDED_SCENE_FIELDS and not value:  # at its default: fingerprints of older files hold
+        if fld.name in _ADDED_SCENE_FIELDS and (value is None or (not isinstance(value, np.ndarray) and not value)):  # at its default: fingerprints of older files hold
             continue
         digest.update(fld.name.encode())
         if fld.name == "plates":  # static, but their nodes are arrays (a repr abbreviates them)
             value = repr(value) + "".join(np.asarray(p.nodes).tobytes().hex() for p in value)
+        elif fld.name in ("motions", "supports"):  # their node indices too (a repr abbreviates them)
+            value = repr(value) + "".join(np.asarray(x.nodes if fld.name == "motions" else x[1]).tobytes().hex()
+                                          for x in value)
         elif fld.name == "point_region" and value is not None:
             value = np.asarray(value)
         if isinstance(value, np.ndarray):

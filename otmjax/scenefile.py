@@ -16,8 +16,12 @@ by ``otmjax check FILE.toml``. Every error names the file, the table and the key
     plate = { force = 1250.0, history = "ramp:0.1", tangential = "fixed" }
     [boundaries.left]
     fixed = "x"                             # also: pressure = factor (× params.load × [load] history)
+    [boundaries.footing]                    #   or with its own history, and prescribed displacements [m]:
+    pressure = { factor = 1.0, history = "harmonic:5" }
+    # displacement = { y = -0.01, history = "ramp:1" }; plate = { displacement = 0.01, tangential = "fixed" }
     [load]
-    history = "ramp:2.0"                    # "step", "ramp:T", { csv = "load.csv" }, { times = [...], values = [...] }
+    history = "ramp:2.0"                    # "step", "ramp:T", "harmonic:f", { csv = "load.csv" },
+                                            # { times = [...], values = [...] }
     [probes]
     "z=0.5" = [0.125, 0.5]
     [run]
@@ -37,8 +41,9 @@ from .regions import REGION_FIELDS
 TOP = {"title", "material", "geometry", "params", "regions", "boundaries", "load", "probes", "run"}
 GEOMETRY = {"mesh", "box", "layers"}
 BOX = {"width", "height", "spacing"}
-BOUNDARY = {"fixed", "drained", "pressure", "plate"}
-PLATE = {"force", "history", "tangential"}
+BOUNDARY = {"fixed", "drained", "pressure", "plate", "displacement"}
+PLATE = {"force", "displacement", "history", "tangential"}
+PRESSURE = {"factor", "history"}
 RUN_SIMULATE = {"t_end", "integrator", "stabilization", "dt", "dt_factor", "record_every", "snapshot_times"}
 RUN_SCENE = {"remap_every", "neighbor_every"}
 LAWS = {"ehlers-eipper": materials.EhlersEipper, "neo-hookean": materials.NeoHookean,
@@ -78,13 +83,16 @@ class _Reader:
                 kind, _, arg = spec.partition(":")
                 if kind == "ramp" and arg:
                     return loads.Ramp(float(arg))
+                if kind == "harmonic" and arg:  # (1 - cos 2πft)/2: from 0, peak 1 at t = 1/(2f)
+                    return loads.Harmonic(float(arg))
             elif isinstance(spec, dict) and set(spec) == {"csv"}:
                 return loads.Tabulated.from_csv(self.path.parent / spec["csv"])
             elif isinstance(spec, dict) and set(spec) == {"times", "values"}:
                 return loads.Tabulated(tuple(float(v) for v in spec["times"]), tuple(float(v) for v in spec["values"]))
         except (ValueError, TypeError, OSError) as err:
             raise self.error(table, key, str(err)) from None
-        raise self.error(table, key, f"{spec!r}: a history is \"step\", \"ramp:T\" (T in s), {{ csv = \"file.csv\" }} "
+        raise self.error(table, key, f"{spec!r}: a history is \"step\", \"ramp:T\" (T in s), \"harmonic:f\" (f in Hz), "
+                                     "{ csv = \"file.csv\" } "
                                      "or { times = [...], values = [...] }")
 
     def law(self, table, key, name, dim):
@@ -206,7 +214,7 @@ def _params(r, table, regions):
 def _boundaries(r, table, lay):
     from .scenes.mesh import _plate
 
-    fixed, drained, pressure, plates, axes = {}, [], {}, {}, {}
+    fixed, drained, pressure, plates, axes, displacement = {}, [], {}, {}, {}, {}
     for name, conditions in table.items():
         where = f"boundaries.{name}"
         if not isinstance(conditions, dict):
@@ -226,25 +234,53 @@ def _boundaries(r, table, lay):
         if conditions.get("drained", False):
             drained.append(name)
         if "pressure" in conditions:
-            pressure[name] = r.number(where, "pressure", conditions["pressure"])
+            spec = conditions["pressure"]
+            if isinstance(spec, dict):  # its own history
+                r.known(f"{where}.pressure", spec, PRESSURE)
+                pressure[name] = {"factor": r.number(f"{where}.pressure", "factor", spec.get("factor", 1.0)),
+                                  "history": r.history(f"{where}.pressure", "history", spec.get("history", "step"))}
+            else:
+                pressure[name] = r.number(where, "pressure", spec)
+        if "displacement" in conditions:
+            spec = conditions["displacement"]
+            comps = set("xyz"[:lay.dim])
+            if not isinstance(spec, dict) or not set(spec) & comps:
+                raise r.error(where, "displacement", f"{spec!r}: give {{ y = metres, history = \"ramp:T\" }} "
+                              f"with one or more of {sorted(comps)}")
+            r.known(f"{where}.displacement", spec, comps | {"history"})
+            displacement[name] = {c: r.number(f"{where}.displacement", c, v) for c, v in spec.items() if c != "history"}
+            displacement[name]["history"] = r.history(f"{where}.displacement", "history", spec.get("history", "ramp:1"))
+            for c in displacement[name]:
+                if c in conditions.get("fixed", ""):
+                    raise r.error(where, "displacement", f"{c} is both fixed and prescribed on {name!r}: one "
+                                  "condition per component")
         if "plate" in conditions:
             spec = conditions["plate"]
             if not isinstance(spec, dict):
-                raise r.error(where, "plate", "must be a table { force, history, tangential }")
+                raise r.error(where, "plate", "must be a table { force or displacement, history, tangential }")
             r.known(f"{where}.plate", spec, PLATE)
-            if "force" not in spec:
-                raise r.error(f"{where}.plate", "force", "missing: the plate's force [N/m in 2-D, N in 3-D]")
+            if "force" in spec and "displacement" in spec:
+                raise r.error(f"{where}.plate", "displacement", "give either force (force control) or displacement "
+                              "(displacement control), not both")
+            if "force" not in spec and "displacement" not in spec:
+                raise r.error(f"{where}.plate", "force", "missing: give force (force control) [N/m in 2-D, N in "
+                              "3-D] or displacement (displacement control) [m into the soil]")
             if spec.get("tangential", "free") not in ("free", "fixed"):
                 raise r.error(f"{where}.plate", "tangential", f"{spec['tangential']!r} must be \"free\" or \"fixed\"")
-            plates[name] = {"force": r.number(f"{where}.plate", "force", spec["force"]),
-                            "history": r.history(f"{where}.plate", "history", spec.get("history", "step")),
+            control = "force" if "force" in spec else "displacement"
+            plates[name] = {control: r.number(f"{where}.plate", control, spec[control]),
+                            "history": r.history(f"{where}.plate", "history",
+                                                 spec.get("history", "step" if control == "force" else "ramp:1")),
                             "tangential": spec.get("tangential", "free")}
             try:
-                axes[name] = "xyz"[_plate(lay, name, plates[name]).axis]  # its normal along an axis
+                axes[name] = _plate(lay, name, plates[name]).normal[1]  # its normal along an axis
             except ValueError as err:
                 raise r.error(where, "plate", str(err)) from None
-            if "pressure" in conditions:
-                raise r.error(where, "plate", "a plate and a pressure on one boundary: the plate carries the load")
+            for other in ("pressure", "displacement"):
+                if other in conditions:
+                    raise r.error(where, "plate", f"a plate and a {other} on one boundary: the plate carries the "
+                                  "load" if other == "pressure" else "a plate and a prescribed displacement on one "
+                                  "boundary contradict each other: the plate's motion is its own")
     # a plate's normal component fixed on any of its nodes (by this or another boundary) contradicts it
     for name, axis in axes.items():
         on = lay.nodes_on(name)
@@ -253,7 +289,8 @@ def _boundaries(r, table, lay):
                 where = f"boundaries.{name}" if other == name else f"boundaries.{other}"
                 raise r.error(where, "fixed", f"fixes {axis} on nodes of the plate on {name!r}, which moves along "
                               f"{axis}: a plate and a fixed or prescribed component contradict each other")
-    return {"fixed": fixed, "drained": tuple(drained), "pressure": pressure, "plates": plates}
+    return {"fixed": fixed, "drained": tuple(drained), "pressure": pressure, "plates": plates,
+            "displacement": displacement}
 
 
 def _run(r, table):

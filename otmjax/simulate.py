@@ -45,7 +45,9 @@ class Result(eqx.Module):
     ``State`` (pass it as ``simulate(initial_state=...)`` to go on);
     ``info``: run metadata (dt, n_steps, t_start, first_step, wall time, integrator, stabilization,
     diverged_at, report); ``saved``: what ``SaveAt(fn=...)`` recorded at the same steps as ``times``;
-    ``plates[name] = {"displacement": (n,), "force": (n,)}`` of each rigid plate (``otmjax.plates``).
+    ``plates[name] = {"displacement": (n,), "force": (n,)}`` of each rigid plate (``otmjax.plates``;
+    under displacement control, ``otmjax.conditions.Motion``); ``reactions[name] (n, d)``: the force of
+    the soil on each named constrained boundary (``Scene.supports``) on its constrained components.
     """
 
     times: Any
@@ -55,6 +57,7 @@ class Result(eqx.Module):
     info: dict = eqx.field(static=True)
     saved: Any = ()
     plates: dict = eqx.field(default_factory=dict)  # {plate: {"displacement": (n,), "force": (n,)}}
+    reactions: dict = eqx.field(default_factory=dict)  # {support: (n, d)}
 
     @property
     def status(self):
@@ -90,8 +93,9 @@ def _throw_in_graph(res: Result) -> Result:
             "simulate(..., throw=False) returns the run to look at)" for name in _checks.CHECKS]
     failed = res.final.status != 0
     index = jnp.maximum(res.final.status - 1, 0)
-    guarded = eqx.branched_error_if((res.times, res.probes, res.saved, res.plates), failed, index, msgs)
-    return eqx.tree_at(lambda r: (r.times, r.probes, r.saved, r.plates), res, guarded)
+    guarded = eqx.branched_error_if((res.times, res.probes, res.saved, res.plates, res.reactions), failed, index,
+                                    msgs)
+    return eqx.tree_at(lambda r: (r.times, r.probes, r.saved, r.plates, r.reactions), res, guarded)
 
 
 def _snapshot(model, s: State) -> dict:
@@ -376,9 +380,9 @@ def _loop(run: _Run, stop) -> Result:
 
 def _result(scene, records, snapshots, state, info) -> Result:
     """The ``Result`` of the chunks' records (t, probe pw, probe u, saved) concatenated along time."""
-    times, pw, u, saved, plates = jax.tree_util.tree_map(lambda *r: jnp.concatenate(r), *records)
+    times, pw, u, saved, plates, reactions = jax.tree_util.tree_map(lambda *r: jnp.concatenate(r), *records)
     probes = {name: {"pw": pw[:, i], "u": u[:, i]} for i, (name, _) in enumerate(scene.probes)}
-    return Result(times, probes, snapshots, state, info, saved, plates)
+    return Result(times, probes, snapshots, state, info, saved, plates, reactions)
 
 
 def _thin(rec, step, every, last):

@@ -15,9 +15,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import plates, regions, upw
+from . import conditions, plates, regions, upw
 from .analytic import p_wave_speed
 from .checks import magnitude_limits
+from .conditions import gravity_vector, reaction_force  # noqa: F401 (reaction_force's home was here)
 from .lme import cutoff_radius, lme_shape_functions
 from .materials._common import jacobian_minus_one, matmul
 from .neighbors import CellGrid, neighbor_table
@@ -273,10 +274,6 @@ def move(model: Model, params: Params, s: State, du, transported=None, lump=True
     )
 
 
-def gravity_vector(params: Params, d: int, dtype):
-    return jnp.zeros(d, dtype).at[d - 1].set(-params.g)
-
-
 def acceleration(model: Model, params: Params, s: State, pw, t):
     """Step 7 (Eq. 31): ü = Ms⁻¹ (f_ext - Σ V (σ' - pw I) ∇N), zero on fixed components.
 
@@ -315,9 +312,7 @@ def _accelerate(model: Model, params: Params, s: State, pw, t, lump):
         f_eff, f_pw = f[:, :d], f[:, d:]  # Rs and Rpw of Eq. 9
     if lump:
         s = eqx.tree_at(lambda t: (t.mass, t.storage), s, tuple(lumped))
-    f_ext = params.load * sc.load_history(t) * jnp.asarray(sc.traction, pw.dtype)
-    if sc.gravity:
-        f_ext = f_ext + s.mass[:, None] * gravity_vector(params, d, pw.dtype)
+    f_ext = conditions.external_force(sc, params, t, s.mass, pw.dtype)
     fixed = jnp.asarray(sc.fixed)
     inv_m = 1.0 / s.mass[:, None]
     if not sc.plates:
@@ -325,27 +320,6 @@ def _accelerate(model: Model, params: Params, s: State, pw, t, lump):
     net = f_ext - f_eff + f_pw  # each plate's nodes share its normal acceleration
     acc, acc_pw = plates.constrain(sc, t, net, f_pw, s.mass, net * inv_m, f_pw * inv_m)
     return s, jnp.where(fixed, 0.0, acc), jnp.where(fixed, 0.0, acc_pw)
-
-
-def prescribed_displacement(model: Model, params: Params, t):
-    """Displacement of the constrained components at time t: load · history(t) · scene.prescribed."""
-    sc = model.scene
-    return params.load * sc.load_history(t) * jnp.asarray(sc.prescribed)
-
-
-def reaction_force(model: Model, params: Params, s: State):
-    """Force of the body on the nodes whose displacement is prescribed (e.g. on a rigid footing), (d,) [N/m].
-
-    -Σ over those nodes of Σ_P V (σ' - pw I) ∇N (quasi-static: inertia and traction on them are left
-    out). A footing pushed down into the soil feels an upward, positive-y reaction.
-    """
-    sc = model.scene
-    nn, d = s.x.shape
-    pw_p = upw.interpolate(s.N, s.nbr, s.pw)
-    total = s.sigma - pw_p[:, None, None] * jnp.eye(d, dtype=s.pw.dtype)
-    f_int = upw.nodal_force(s.dN, s.nbr, s.volume, total, nn)
-    on = jnp.asarray(np.any(sc.prescribed != 0, axis=1))[:, None]
-    return -jnp.sum(jnp.where(on, f_int, 0.0), axis=0)
 
 
 def dme_alpha(params: Params, s: State, h):

@@ -190,6 +190,16 @@ def test_bad_region_inputs_are_refused_with_their_names():
         scenes.get("terzaghi", height=H, layers=(("clay", 1.0), ("sand", 2.0)))
 
 
+def test_a_layered_scene_keeps_its_regions_when_a_field_is_replaced():
+    """``dataclasses.replace`` (as ``simulate(t_end=...)`` and users do) passes the scene's labels back through
+    their converter: they must survive it (a converter that dropped them refused every replaced scene)."""
+    import dataclasses
+
+    scene, _ = scenes.get("terzaghi", height=H, spacing=0.5, layers=LAYERS)
+    again = dataclasses.replace(scene, t_end=2.0)
+    np.testing.assert_array_equal(np.asarray(again.point_region), np.asarray(scene.point_region))
+
+
 @pytest.mark.slow  # 120 s on 2 cores (35 optimizer steps, each a forward and reverse run of 5,800 steps)
 def test_both_layers_k_are_recovered_from_pw_and_settlement_curves_from_five_times_off():
     """A twin experiment: curves of a run at the true values (clay k = 1e-4, sand k = 3e-4 m/s), both

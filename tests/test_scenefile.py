@@ -36,7 +36,7 @@ def test_the_oedometer_file_settles_as_terzaghi_and_its_plate_carries_the_force(
     np.testing.assert_allclose(back.plates["top"]["force"][t > 0.5], 625.0, rtol=0.01)
 
 
-@pytest.mark.parametrize("name", ["oedometer.toml", "two_layer_column.toml"])
+@pytest.mark.parametrize("name", ["oedometer.toml", "two_layer_column.toml", "footing.toml"])
 def test_the_examples_are_valid_scene_files(name, capsys):
     assert cli.main(["check", str(EXAMPLES / name)]) == 0
     assert f"{name}: ok" in capsys.readouterr().out
@@ -98,6 +98,18 @@ BAD = [  # (edit of GOOD, the table and key the message must name, what it says)
     (("layers = [[\"clay\", 0.5], [\"sand\", 0.5]]", "layers = 5"), r"\[geometry\] layers: must be", "layers not a list"),
     (("layers = [[\"clay\", 0.5], [\"sand\", 0.5]]", "layers = [[\"clay\", 0.4], [\"sand\", 0.6]]"),
      r"\[geometry\] box: layer interface at elevation 0.6 m is not on a grid line", "a layer off the grid"),
+    (("plate = { force = 100.0, ", "plate = { force = 100.0, displacement = 0.01, "),
+     r"\[boundaries.top.plate\] displacement: give either force .* not both", "a plate under force and displacement"),
+    (("fixed = \"xy\"", "fixed = \"xy\"\ndisplacement = { y = -0.01 }"),
+     r"\[boundaries.base\] displacement: y is both fixed and prescribed", "a fixed and prescribed component"),
+    (("drained = true", "drained = true\ndisplacement = { x = 0.001 }"),
+     r"\[boundaries.top\] plate: a plate and a prescribed displacement", "a rigid plate and a prescribed displacement"),
+    (("fixed = \"xy\"", "pressure = { factor = 1.0, hist = \"step\" }"), r"\[boundaries.base.pressure\] hist: unknown key",
+     "a pressure table's unknown key"),
+    (("fixed = \"xy\"", "displacement = { history = \"ramp:1\" }"), r"\[boundaries.base\] displacement: .* give",
+     "a displacement naming no component"),
+    (("history = \"ramp:0.1\"", "history = \"harmonic\""), r"\[boundaries.top.plate\] history: 'harmonic'",
+     "a harmonic history without its frequency"),
 ]
 
 

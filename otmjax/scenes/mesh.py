@@ -11,6 +11,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..conditions import Motion, NamedLoad
 from ..loads import Ramp
 from ..scene import Scene
 
@@ -192,20 +193,27 @@ _AXES = {"x": 0, "y": 1, "z": 2}
 RAMP_1S = Ramp(1.0)  # the Scene's default load history
 
 
-def from_mesh(mesh, *, name: str = "mesh", fixed=None, drained=(), pressure=None, material=None,
-              materials=None, plates=None, load_history=RAMP_1S, probes=(), t_end: float = 1.0,
-              **scene_options) -> Scene:
+def from_mesh(mesh, *, name: str = "mesh", fixed=None, drained=(), pressure=None, displacement=None,
+              material=None, materials=None, plates=None, load_history=RAMP_1S, probes=(), t_end: float = 1.0,
+              reactions: bool = True, **scene_options) -> Scene:
     """A ``Scene`` on a mesh (a ``meshio.Mesh``, a mesh file or a ``MeshLayout``), conditions by boundary name.
 
     Arguments:
         fixed: {boundary: components}, components a string of axes ("x", "y", "xy", "xyz").
         drained: boundaries with pw = 0 (the others are impermeable).
         pressure: {boundary: factor}: a pressure factor × ``params.load`` × ``load_history(t)`` pushing on
-            the boundary (positive: compression), as the nodal forces -factor ∮ N n dΓ.
-        probes: ((name, position), ...) in the initial configuration.
+            the boundary (positive: compression), as the nodal forces -factor ∮ N n dΓ; or {boundary:
+            {"factor": f, "history": t -> factor}}: the same with the boundary's own history.
+        displacement: {boundary: {"x": m, "y": m, ..., "history": t -> factor}}: the named components of
+            the boundary's nodes move to value × history(t) (default history ``Ramp(1.0)``).
         plates: {boundary: {"force": N/m or N, "history": t -> factor, "tangential": "free" | "fixed"}}:
             a rigid plate under force control on the boundary (``otmjax.plates``; its normal, the
-            boundary's outward normal, must lie along an axis).
+            boundary's outward normal, must lie along an axis); with "displacement": m instead of "force",
+            under displacement control: its nodes move by displacement × history(t) into the soil.
+        reactions: record the force of the soil on every boundary that ``fixed``, ``displacement`` or a
+            displacement-controlled plate constrains, on the components it constrains (``Result.reactions``;
+            one more pass over the neighbour table per step).
+        probes: ((name, position), ...) in the initial configuration.
         materials: {region: law} for the mesh's named cell groups (the others get ``material``). The scene
             has regions when the mesh's named cell groups cover every cell once (layers: per-region
             parameters in ``Params.regions``, "k@clay"); ``materials`` requires that.
@@ -217,24 +225,76 @@ def from_mesh(mesh, *, name: str = "mesh", fixed=None, drained=(), pressure=None
     d = lay.dim
     fixed_mask = np.zeros_like(lay.nodes, bool)
     for boundary, components in (fixed or {}).items():
-        axes = [_AXES.get(c) for c in components]
-        if not components or any(a is None or a >= d for a in axes):
-            raise ValueError(f"fixed[{boundary!r}] = {components!r}: name the components to fix with "
-                             f"{'xyz'[:d]!r} letters, e.g. 'x' or '{'xyz'[:d]}'")
-        fixed_mask[np.ix_(lay.nodes_on(boundary), axes)] = True
+        fixed_mask[np.ix_(lay.nodes_on(boundary), _axes(f"fixed[{boundary!r}]", components, d))] = True
     drained_mask = np.zeros(len(lay.nodes), bool)
     for boundary in ((drained,) if isinstance(drained, str) else drained):
         drained_mask |= lay.nodes_on(boundary)
     traction = np.zeros_like(lay.nodes)
-    for boundary, factor in (pressure or {}).items():
-        traction -= float(factor) * lay.integral(boundary)
+    named_loads, tractions = [], []
+    for boundary, spec in (pressure or {}).items():
+        if isinstance(spec, dict):  # its own history: a named load
+            _known(f"pressure[{boundary!r}]", spec, {"factor", "history"})
+            named_loads.append(NamedLoad(boundary, spec.get("history", RAMP_1S)))
+            tractions.append(-float(spec.get("factor", 1.0)) * lay.integral(boundary))
+        else:
+            traction -= float(spec) * lay.integral(boundary)
+    motions = [_motion(lay, boundary, spec) for boundary, spec in (displacement or {}).items()]
+    plate_list = []
+    for boundary, spec in (plates or {}).items():
+        plate = _plate(lay, boundary, spec)
+        (motions if isinstance(plate, Motion) else plate_list).append(plate)
+    moved, nonzero = np.zeros_like(fixed_mask), np.zeros_like(fixed_mask)
+    for motion in motions:  # a component held at zero twice agrees; moved and held, or moved twice, does not
+        idx = np.asarray(motion.nodes)
+        for i in motion.components():
+            clash = (fixed_mask[idx, i] | moved[idx, i]) & (nonzero[idx, i] | (motion.displacement[i] != 0))
+            if clash.any():
+                raise ValueError(f"displacement on {motion.name!r}: its {'xyz'[i]} component is also fixed or "
+                                 f"prescribed on {int(clash.sum())} of its nodes (e.g. node {int(idx[clash][0])} at "
+                                 f"{lay.nodes[idx[clash][0]].tolist()}) by another boundary: one condition per component")
+            moved[idx, i] = True
+            nonzero[idx, i] |= motion.displacement[i] != 0
+    supports = ()
+    if reactions:
+        held = {}  # the components each boundary's own conditions constrain
+        for boundary, components in (fixed or {}).items():
+            held.setdefault(boundary, set()).update(_axes(f"fixed[{boundary!r}]", components, d))
+        for motion in motions:
+            held.setdefault(motion.name, set()).update(motion.components())
+        supports = tuple((b, np.flatnonzero(lay.nodes_on(b)), tuple(sorted(c))) for b, c in held.items())
     material = material or EhlersEipper()
     region_options = _regions(lay, material, materials or {})
-    plate_list = tuple(_plate(lay, boundary, spec) for boundary, spec in (plates or {}).items())
-    return Scene(**region_options, plates=plate_list,name=name, nodes=lay.nodes, points=lay.points, volumes=lay.volumes, point_spacing=lay.point_spacing,
-                 fixed=fixed_mask, drained=drained_mask, traction=traction, boundary=lay.boundary,
-                 material=material, load_history=load_history, probes=tuple(probes),
-                 t_end=t_end, **scene_options)
+    return Scene(**region_options, plates=tuple(plate_list), name=name, nodes=lay.nodes, points=lay.points,
+                 volumes=lay.volumes, point_spacing=lay.point_spacing, fixed=fixed_mask | moved,
+                 drained=drained_mask, traction=traction, boundary=lay.boundary, material=material,
+                 load_history=load_history, probes=tuple(probes), t_end=t_end, loads=tuple(named_loads),
+                 load_tractions=np.stack(tractions) if tractions else None, motions=tuple(motions),
+                 supports=supports, **scene_options)
+
+
+def _axes(where: str, components, d: int) -> list[int]:
+    axes = [_AXES.get(c) for c in components] if isinstance(components, str) else [None]
+    if not components or any(a is None or a >= d for a in axes):
+        raise ValueError(f"{where} = {components!r}: name the components with {'xyz'[:d]!r} letters, e.g. "
+                         f"'x' or '{'xyz'[:d]}'")
+    return axes
+
+
+def _known(where: str, spec: dict, allowed: set) -> None:
+    unknown = sorted(set(spec) - allowed)
+    if unknown:
+        raise ValueError(f"{where}: unknown key(s) {unknown}; valid keys are {sorted(allowed)}")
+
+
+def _motion(lay: MeshLayout, boundary: str, spec: dict) -> Motion:
+    """A prescribed displacement {"x": m, ..., "history": ...} on a named boundary."""
+    d = lay.dim
+    if not isinstance(spec, dict):
+        raise ValueError(f"displacement[{boundary!r}] = {spec!r}: give {{'y': metres, 'history': t -> factor}}")  # noqa: TRY004
+    _known(f"displacement[{boundary!r}]", spec, set("xyz"[:d]) | {"history"})
+    values = [spec.get(c) for c in "xyz"[:d]]
+    return Motion(boundary, np.flatnonzero(lay.nodes_on(boundary)),
+                  tuple(None if v is None else float(v) for v in values), spec.get("history", RAMP_1S))
 
 
 def _regions(lay: MeshLayout, material, materials: dict) -> dict:
@@ -260,7 +320,8 @@ def _regions(lay: MeshLayout, material, materials: dict) -> dict:
 
 
 def _plate(lay: MeshLayout, boundary: str, spec: dict):
-    """A ``Plate`` on a named boundary, its normal the boundary's (which must lie along one axis)."""
+    """A ``Plate`` (force control) or a ``Motion`` with a normal (displacement control) on a named boundary,
+    its normal the boundary's (which must lie along one axis)."""
     from ..loads import Step
     from ..plates import Plate
 
@@ -271,98 +332,20 @@ def _plate(lay: MeshLayout, boundary: str, spec: dict):
     if np.any(np.abs(np.abs(unit[:, axis]) - 1.0) > 1e-9) or np.any(np.sign(unit[:, axis]) != np.sign(total[axis])):
         raise ValueError(f"plate on boundary {boundary!r}: its facets' outward normals are not all along one "
                          "axis (a rigid plate needs a straight side along x, y or z)")
-    unknown = sorted(set(spec) - {"force", "history", "tangential"})
-    if unknown or "force" not in spec:
-        raise ValueError(f"plate on boundary {boundary!r}: give 'force' (and optionally 'history', 'tangential'); "
-                         f"unknown key(s) {unknown}" if unknown else f"plate on boundary {boundary!r}: 'force' is missing")
+    _known(f"plate on boundary {boundary!r}", spec, {"force", "displacement", "history", "tangential"})
+    if ("force" in spec) == ("displacement" in spec):
+        raise ValueError(f"plate on boundary {boundary!r}: give either 'force' (force control) or 'displacement' "
+                         "(displacement control), not " + ("both" if "force" in spec else "neither"))
     normal = ("+" if total[axis] > 0 else "-") + "xyz"[axis]
-    return Plate(boundary, np.flatnonzero(lay.nodes_on(boundary)), normal, float(spec["force"]),
-                 spec.get("history", Step()), spec.get("tangential", "free"))
+    nodes = np.flatnonzero(lay.nodes_on(boundary))
+    tangential = spec.get("tangential", "free")
+    if "force" in spec:
+        return Plate(boundary, nodes, normal, float(spec["force"]), spec.get("history", Step()), tangential)
+    if tangential not in ("free", "fixed"):
+        raise ValueError(f"plate {boundary!r}: tangential = {tangential!r} must be 'free' or 'fixed'")
+    into = -float(spec["displacement"]) * (1.0 if total[axis] > 0 else -1.0)  # into the soil: against the normal
+    values = [into if i == axis else (0.0 if tangential == "fixed" else None) for i in range(lay.dim)]
+    return Motion(boundary, nodes, tuple(values), spec.get("history", RAMP_1S), normal)
 
 
-def rectangle_mesh(width: float, height: float, h: float, layers=()):
-    """A ``meshio.Mesh`` of a ``width`` × ``height`` rectangle of h × h squares cut into two triangles,
-    with gmsh physical groups: the sides "left", "right", "base", "top" and the body "soil", or one cell
-    group per layer for ``layers = ((name, thickness), ...)`` top down (interfaces on grid lines)."""
-    import meshio
-
-    nx, ny = round(width / h), round(height / h)
-    if abs(nx * h - width) > 1e-9 * width or abs(ny * h - height) > 1e-9 * height:
-        raise ValueError(f"width {width:g} and height {height:g} m must be whole numbers of spacings h = {h:g} m")
-    xs, ys = np.linspace(0.0, width, nx + 1), np.linspace(0.0, height, ny + 1)
-    X, Y = np.meshgrid(xs, ys, indexing="xy")
-    pts = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
-    idx = lambda i, j: j * (nx + 1) + i
-    tris, rows = [], []
-    for j in range(ny):
-        for i in range(nx):
-            a, b, c, d = idx(i, j), idx(i + 1, j), idx(i + 1, j + 1), idx(i, j + 1)
-            tris += [[a, b, c], [a, c, d]]
-            rows += [j, j]
-    sides = {"base": [[idx(i, 0), idx(i + 1, 0)] for i in range(nx)],
-             "top": [[idx(i, ny), idx(i + 1, ny)] for i in range(nx)],
-             "left": [[idx(0, j), idx(0, j + 1)] for j in range(ny)],
-             "right": [[idx(nx, j), idx(nx, j + 1)] for j in range(ny)]}
-    names = list(sides)
-    cell_tag = np.full(len(tris), 10)
-    groups = {"soil": 10}
-    if layers:
-        from ..regions import layer_index
-
-        layer_of = layer_index(layers, height, (np.asarray(rows) + 0.5) * h, ys)  # by the cells' centres
-        groups = {str(name): 20 + k for k, (name, _) in enumerate(layers)}
-        cell_tag = 20 + layer_of
-    lines = np.array([e for n in names for e in sides[n]])
-    line_tags = np.array([k + 1 for k, n in enumerate(names) for _ in sides[n]])
-    field_data = {n: np.array([k + 1, 1]) for k, n in enumerate(names)}
-    field_data.update({n: np.array([tag, 2]) for n, tag in groups.items()})
-    return meshio.Mesh(pts, [("line", lines), ("triangle", np.array(tris))],
-                       cell_data={"gmsh:physical": [line_tags, cell_tag], "gmsh:geometrical": [line_tags, cell_tag]},
-                       field_data=field_data)
-
-
-def cuboid_mesh(lx: float, ly: float, lz: float, h: float):
-    """A ``meshio.Mesh`` of an lx × ly × lz block of h-cubes, each cut into six tetrahedra around its
-    main diagonal (the Kuhn subdivision: faces match between cubes), with gmsh physical groups: the faces
-    "left"/"right" (x = 0 / lx), "front"/"back" (y = 0 / ly), "base"/"top" (z = 0 / lz), the body "soil"."""
-    import meshio
-
-    n = [round(length / h) for length in (lx, ly, lz)]
-    if any(abs(k * h - length) > 1e-9 * length for k, length in zip(n, (lx, ly, lz))):
-        raise ValueError(f"the block {lx:g} x {ly:g} x {lz:g} m must be whole numbers of spacings h = {h:g} m")
-    axes = [np.linspace(0.0, k * h, k + 1) for k in n]
-    X, Y, Z = np.meshgrid(*axes, indexing="ij")
-    pts = np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])
-    vid = lambda i, j, k: (i * (n[1] + 1) + j) * (n[2] + 1) + k
-    paths = [(0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)]  # the order the axes step
-    tets = []
-    for i in range(n[0]):
-        for j in range(n[1]):
-            for k in range(n[2]):
-                for path in paths:
-                    c = [i, j, k]
-                    verts = [vid(*c)]
-                    for ax in path:
-                        c[ax] += 1
-                        verts.append(vid(*c))
-                    tets.append(verts)
-    tets = np.array(tets)
-    faces = {}
-    names = {(0, 0): "left", (0, 1): "right", (1, 0): "front", (1, 1): "back", (2, 0): "base", (2, 1): "top"}
-    for (ax, side), name in names.items():
-        level = 0.0 if side == 0 else n[ax] * h
-        tris = []
-        for tet in tets:
-            on = [v for v in tet if abs(pts[v, ax] - level) < 1e-9 * h]
-            if len(on) == 3:
-                tris.append(on)
-        faces[name] = tris
-    order = list(names.values())
-    tri = np.array([f for name in order for f in faces[name]])
-    tri_tags = np.array([t + 1 for t, name in enumerate(order) for _ in faces[name]])
-    field_data = {name: np.array([t + 1, 2]) for t, name in enumerate(order)}
-    field_data["soil"] = np.array([10, 3])
-    return meshio.Mesh(pts, [("triangle", tri), ("tetra", tets)],
-                       cell_data={"gmsh:physical": [tri_tags, np.full(len(tets), 10)],
-                                  "gmsh:geometrical": [tri_tags, np.full(len(tets), 10)]},
-                       field_data=field_data)
+from .structured import cuboid_mesh, rectangle_mesh  # noqa: F401 (structured meshes for tests and boxes)

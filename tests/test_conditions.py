@@ -1,0 +1,137 @@
+"""Boundary conditions by name with their own histories (otmjax.conditions): a rigid plate under
+displacement control against the drained oedometer's stiffness, the reactions of the constrained
+boundaries against equilibrium and K0, named loads and motions against the scene-wide path they
+generalize, HDF5 records, and contradictions refused. The strip footing on a mesh against the box."""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+import otmjax
+from otmjax import scenes
+from otmjax.io import read_h5, write_h5
+from otmjax.loads import Harmonic, Ramp
+from otmjax.scenes.mesh import from_mesh, rectangle_mesh
+
+PARAMS = otmjax.Params(E=30e6, nu=0.2, n0=0.3, k=1e-3, Kw=1e8, rho_s=2000.0, rho_w=1000.0, load=5000.0)
+WIDTH, H, DELTA = 0.125, 1.0, 1e-4  # the oedometer's sample and the plate's push [m]
+SIDES = {"left": "x", "right": "x", "base": "xy"}
+
+
+def _oedometer(**plate):
+    return from_mesh(rectangle_mesh(WIDTH, H, 0.0625), fixed=SIDES, drained=("top",), probes=(("mid", (0.0625, 0.5)),),
+                     plates={"top": {"displacement": DELTA, "history": Ramp(0.1), "tangential": "fixed", **plate}},
+                     t_end=0.6)
+
+
+@pytest.fixture(scope="module")
+def pushed():
+    jax.config.update("jax_enable_x64", True)
+    scene = _oedometer()
+    return scene, otmjax.simulate(scene, PARAMS, stabilization="none", record_every=25)
+
+
+def test_a_plate_under_displacement_control_meets_the_drained_stiffness_and_the_supports_balance_it(pushed):
+    scene, res = pushed
+    m = float(PARAMS.constrained_modulus)
+    drained = m * DELTA / H * WIDTH  # N/m: the drained oedometer's stress M δ/H over the plate's width
+    t, force = np.asarray(res.times), np.asarray(res.plates["top"]["force"])
+    np.testing.assert_allclose(res.plates["top"]["displacement"][t >= 0.1], -DELTA, rtol=1e-12)  # as prescribed
+    # consolidated (T_v = c_v t ≈ 1.8 at 0.6 s, pw < 1e-4 of its peak): the drained force, to 0.1 %
+    # (measured 0.02 %: the rest is consolidation and the triangles' plane-strain stiffness)
+    assert force[-1] == pytest.approx(drained, rel=1e-3)
+    assert force.max() > 1.5 * drained  # undrained first: the water carried the push (715 vs 417 N/m)
+    base, left = np.asarray(res.reactions["base"]), np.asarray(res.reactions["left"])
+    # equilibrium once the waves have died out: the base carries what the plate pushes (measured 1e-4)
+    np.testing.assert_allclose(-base[t > 0.4, 1], force[t > 0.4], rtol=1e-3)
+    # K0: the drained lateral stress ν/(1-ν) M δ/H on the 1 m side (measured 0.05 %); the side holds x
+    # only, so its y reaction is zero (the base corner's y is the base's)
+    assert -left[-1, 0] == pytest.approx(PARAMS.nu / (1 - PARAMS.nu) * m * DELTA / H * H, rel=5e-3)
+    assert np.all(left[:, 1] == 0.0)
+    assert set(res.reactions) == {"left", "right", "base", "top"}
+
+
+def test_a_named_motion_is_the_scene_wide_prescribed_displacement():
+    """The plate's Motion against ``Scene.prescribed`` × ``load_history`` (the path the vertical cut uses):
+    the same run to round-off, and the top's reaction against ``reaction_force``."""
+    jax.config.update("jax_enable_x64", True)
+    named = dataclasses.replace(_oedometer(), t_end=0.05)
+    top = np.flatnonzero(named.nodes[:, 1] == H)
+    prescribed = np.zeros_like(named.nodes)
+    prescribed[top, 1] = -DELTA  # per unit load: params.load = 1
+    plain = dataclasses.replace(named, motions=(), supports=(), prescribed=prescribed, load_history=Ramp(0.1))
+    params = PARAMS.replace(load=1.0)
+    a, b = (otmjax.simulate(s, params, stabilization="none") for s in (named, plain))
+    np.testing.assert_allclose(a.probes["mid"]["pw"], b.probes["mid"]["pw"], rtol=1e-12, atol=1e-9)
+    model = otmjax.step.build_model(plain, params, otmjax.stabilization.get("none"))
+    # no traction, no gravity on the plate's nodes: f_ext - f_int there is -f_int (the quasi-static reaction)
+    assert float(a.reactions["top"][-1, 1]) == pytest.approx(float(otmjax.reaction_force(model, params, b.final)[1]),
+                                                             rel=1e-10)
+
+
+def test_a_named_load_with_its_own_history_is_the_scene_load_with_that_history():
+    jax.config.update("jax_enable_x64", True)
+    mesh = rectangle_mesh(0.25, 1.0, 0.125, strips={"strip": ("top", 0.0, 0.125)})
+    common = dict(fixed=SIDES, drained=("top", "strip"), probes=(("mid", (0.125, 0.5)),), t_end=0.04, reactions=False)
+    named = from_mesh(mesh, pressure={"strip": {"factor": 2.0, "history": Harmonic(10.0)}, "top": 1.0},
+                      load_history=Ramp(0.02), **common)
+    assert [load.name for load in named.loads] == ["strip"] and not named.supports
+    # the same forces split the other way: the strip on the scene history, the rest named
+    other = from_mesh(mesh, pressure={"strip": 2.0, "top": {"factor": 1.0, "history": Ramp(0.02)}},
+                      load_history=Harmonic(10.0), **common)
+    a, b = (otmjax.simulate(s, PARAMS, stabilization="none") for s in (named, other))
+    np.testing.assert_allclose(a.probes["mid"]["pw"], b.probes["mid"]["pw"], rtol=1e-10, atol=1e-6)
+    assert np.abs(a.probes["mid"]["pw"]).max() > 100.0  # it was loaded
+
+
+def test_reactions_are_written_and_read_back(pushed, tmp_path):
+    _, res = pushed
+    write_h5(tmp_path / "r.h5", res)
+    back = read_h5(tmp_path / "r.h5")
+    np.testing.assert_array_equal(back.reactions["base"], np.asarray(res.reactions["base"]))
+    np.testing.assert_array_equal(back.plates["top"]["force"], np.asarray(res.plates["top"]["force"]))
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"plates": {"top": {"force": 1.0, "displacement": 1e-3}}}, "either 'force'.*not both"),
+    ({"plates": {"top": {"history": Ramp(1.0)}}}, "either 'force'.*not neither"),
+    ({"displacement": {"top": {"x": 1e-3}}}, "x component is also fixed or prescribed on 2 of its nodes"),
+    ({"displacement": {"top": {"y": 1e-3, "speed": 1}}}, r"unknown key\(s\) \['speed'\]"),
+    ({"displacement": {"top": {"history": Ramp(1.0)}}}, "names no component"),
+    ({"displacement": {"top": {"y": 1e-3}}, "plates": {"top": {"force": 1.0}}}, "fixed or prescribed"),
+    ({"pressure": {"top": {"factor": 1.0, "when": 2}}}, r"unknown key\(s\) \['when'\]"),
+    ({"fixed": {"base": "w"}}, r"fixed\['base'\] = 'w'"),
+])
+def test_contradictory_or_unknown_conditions_are_refused(kwargs, message):
+    conditions = {"fixed": SIDES, "drained": ("top",), **kwargs}
+    with pytest.raises(ValueError, match=message):
+        from_mesh(rectangle_mesh(WIDTH, H, 0.0625), **conditions)
+
+
+@pytest.mark.slow  # 50 s: two runs of the footing at the paper's spacing
+def test_the_strip_footing_on_a_mesh_file_reproduces_the_box_peak_pw(tmp_path):
+    """Issue 16: the paper's footing (scenes.strip_footing, a box of one point per square) against the same
+    problem from a meshio-written .msh (two triangles per square, conditions by boundary name): peak pw at
+    both probes and the largest pw at the points at the load's peak, within 2 % (measured 0.02 %,
+    0.07 % and 1.0 %)."""
+    import meshio
+
+    jax.config.update("jax_enable_x64", True)
+    box, params = scenes.get("strip-footing")
+    meshio.write(tmp_path / "footing.msh", rectangle_mesh(5.0, 10.0, 0.25, strips={"footing": ("top", 0.0, 1.0)}),
+                 file_format="gmsh22")
+    mesh = from_mesh(tmp_path / "footing.msh", name="footing-mesh", fixed={"left": "x", "right": "x", "base": "y"},
+                     drained=("top", "footing"), pressure={"footing": {"factor": 1.0, "history": Harmonic(5.0)}},
+                     material=box.material, probes=box.probes, t_end=box.t_end, snapshot_times=(0.1,),
+                     neighbor_every=box.neighbor_every)
+    a, b = otmjax.simulate(box, params), otmjax.simulate(mesh, params)
+    for probe in ("A", "B"):
+        assert float(b.probes[probe]["pw"].max()) == pytest.approx(float(a.probes[probe]["pw"].max()), rel=0.02)
+    peak = [next(s for s in r.snapshots if abs(s["t"] - 0.1) < 1e-3)["points_pw"].max() for r in (a, b)]
+    assert peak[1] == pytest.approx(peak[0], rel=0.02)
+    # the supports carry the footing: the base's vertical reaction at the load's peak within 1 % of the
+    # applied 6 MN/m (a dynamic load: measured 0.1 %)
+    i = int(np.argmin(np.abs(np.asarray(b.times) - 0.1)))
+    assert -float(b.reactions["base"][i, 1]) == pytest.approx(float(params.load) * 1.0, rel=0.01)
