@@ -135,3 +135,38 @@ def test_the_good_file_builds_its_regions_plate_and_probes(tmp_path):
     labels = np.asarray(scene.point_region)
     # the clay is the top half: its points lie above 0.5 m, the sand's below
     assert scene.points[labels == 0, 1].min() > 0.5 > scene.points[labels == 1, 1].max()
+
+
+@pytest.mark.slow  # 80 s: the gmsh mesh's 1,870 points over 5,500 steps, and the box
+def test_the_footing_file_on_its_gmsh_mesh_reproduces_the_box_peak_pw(tmp_path):
+    """Issue 16: examples/footing.toml (unstructured triangles from footing_gmsh.py, conditions by name)
+    against the built-in box footing: peak pw at both probes and the largest pw at the points at the
+    load's peak within 2 % (measured 0.31 %, 0.03 %, 0.95 %)."""
+    from otmjax import scenes, simulate
+
+    jax.config.update("jax_enable_x64", True)
+    scene, params, run = scenefile.load(EXAMPLES / "footing.toml")
+    box, box_params = scenes.get("strip-footing")
+    assert params == box_params  # the file states the box's values
+    run.pop("t_end")
+    a, b = simulate(box, box_params), simulate(scene, params, **run)
+    for probe in ("A", "B"):
+        assert float(b.probes[probe]["pw"].max()) == pytest.approx(float(a.probes[probe]["pw"].max()), rel=0.02)
+    peak = [next(s for s in r.snapshots if abs(s["t"] - 0.1) < 1e-3)["points_pw"].max() for r in (a, b)]
+    assert peak[1] == pytest.approx(peak[0], rel=0.02)
+
+
+def test_the_gmsh_example_meshes_the_footing_with_its_named_boundaries(tmp_path):
+    pytest.importorskip("gmsh")
+    import importlib.util
+
+    from otmjax.scenes.mesh import mesh_layout
+
+    spec = importlib.util.spec_from_file_location("footing_gmsh", EXAMPLES / "footing_gmsh.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    lay = mesh_layout(module.footing_mesh(tmp_path / "f.msh", spacing=1.0))
+    assert set(lay.facets) == {"left", "right", "base", "top", "footing"} and set(lay.regions) == {"soil"}
+    assert lay.volumes.sum() == pytest.approx(50.0, rel=1e-12)  # 5 m x 10 m
+    # the footing's ∮ n dΓ is its 1 m of top, pointing up
+    np.testing.assert_allclose(lay.integral("footing").sum(axis=0), [0.0, 1.0], atol=1e-12)
