@@ -72,11 +72,15 @@ def probe_loss(predicted: Mapping, observed: Mapping, weights: Mapping | None = 
 
 
 # What a data series may read at a probe: "probe" (pw), "probe:pw", "probe:settlement" (−u along the last
-# axis: downward positive), "probe:ux" / "uy" / "uz".
+# axis: downward positive), "probe:ux" / "uy" / "uz"; of a rigid plate: "plate:NAME:force" (the soil's
+# force on it along its outward normal) or "plate:NAME:displacement"; of a constrained boundary:
+# "reaction:NAME:x" / "y" / "z" (the soil's force on it, Result.reactions).
 QUANTITIES = ("pw", "settlement", "ux", "uy", "uz")
+RECORDS = {"plate": ("force", "displacement"), "reaction": ("x", "y", "z")}
 
 
 def _split_series(name: str) -> tuple[str, str]:
+    """(probe, quantity), or ("plate:NAME" / "reaction:NAME", quantity) for a plate's or support's series."""
     probe, _, quantity = name.rpartition(":") if ":" in name else (name, "", "pw")
     return probe, quantity
 
@@ -121,6 +125,11 @@ def read_series_csv(path) -> dict:
 def series(result, name: str):
     """The history a data series names (``QUANTITIES``) from a run's probe records."""
     probe, quantity = _split_series(name)
+    kind, _, target = probe.partition(":")
+    if kind == "plate" and target:
+        return result.plates[target][quantity]
+    if kind == "reaction" and target:
+        return result.reactions[target][:, "xyz".index(quantity)]
     rec = result.probes[probe]
     if quantity == "pw":
         return rec["pw"]
@@ -154,8 +163,10 @@ def calibrate(
 
     Arguments:
         data: ``{series: (times [s], values)}`` reference curves, a series named by its probe: ``"z=1"``
-            (pw [Pa]), ``"top:settlement"`` (−u_y or −u_z [m], downward positive), ``"top:ux"`` ...; the
-            simulated history is linearly interpolated onto these times (exact at the run's step times).
+            (pw [Pa]), ``"top:settlement"`` (−u_y or −u_z [m], downward positive), ``"top:ux"`` ...; a rigid
+            plate's ``"plate:top:force"`` or ``"plate:top:displacement"``; a constrained boundary's reaction
+            ``"reaction:base:y"`` (``Result.reactions``); the simulated history is linearly interpolated
+            onto these times (exact at the run's step times).
         fit: names of Params fields to fit, ``"k@clay"`` for a region's own value (unknown names raise
             with the valid list).
         weights: ``{series: weight}`` for the default loss (1 where not given).
@@ -268,9 +279,10 @@ def _check_fit(fit, scene):
                 raise ValueError(f"fit names {name!r}, but scene {scene.name!r} has no region {region!r} "
                                  f"(its regions: {list(scene.regions) or 'none'})")
             check_parameter_name(name)  # a field a region may set (Params' own check and message)
-    if "load" in fit and scene.plates and not np.any(scene.traction) and scene.prescribed is None:
+    if ("load" in fit and (scene.plates or scene.motions) and not np.any(scene.traction)
+            and scene.load_tractions is None and scene.prescribed is None):
         raise ValueError(f"fit names 'load', but scene {scene.name!r} is loaded by plates, whose forces are the "
-                         "scene's numbers (otmjax.plates): load moves nothing")
+                         "scene's numbers (otmjax.plates, otmjax.conditions): load moves nothing")
     static = [name for name in fit if split_name(name)[0] in STATIC_FIELDS]
     if static:
         raise ValueError(f"{static} cannot be fitted: it sizes the neighbour table, which is static for a run")
@@ -280,10 +292,26 @@ def _check_fit(fit, scene):
 
 def _check_data(scene, data):
     names = [name for name, _ in scene.probes]
-    unknown = sorted(n for n in data if _split_series(n)[0] not in names)
+    targets = {"plate": [p.name for p in scene.plates] + [m.name for m in scene.motions if m.normal],
+               "reaction": [name for name, *_ in scene.supports]}
+    probe_series = []
+    for name in data:
+        where, quantity = _split_series(name)
+        kind, _, target = where.partition(":")
+        if not (kind in RECORDS and target):
+            probe_series.append(name)
+            continue
+        if target not in targets[kind]:
+            raise ValueError(f"data series {name!r}: scene {scene.name!r} has no {kind} {target!r} (its {kind}s: "
+                             f"{targets[kind] or 'none'})")
+        valid = RECORDS[kind][:2] if kind == "plate" else RECORDS[kind][:scene.dim]
+        if quantity not in valid:
+            raise ValueError(f"data series {name!r}: a {kind} series reads '{kind}:NAME:quantity' with quantity one "
+                             f"of {list(valid)}")
+    unknown = sorted(n for n in probe_series if _split_series(n)[0] not in names)
     if unknown or not data:
         raise ValueError(f"data names probe(s) {unknown or '(none)'}; scene {scene.name!r} has probes {names}")
-    bad = sorted(n for n in data if _split_series(n)[1] not in QUANTITIES[:2 + scene.dim])
+    bad = sorted(n for n in probe_series if _split_series(n)[1] not in QUANTITIES[:2 + scene.dim])
     if bad:
         raise ValueError(f"data series {bad}: a series reads 'probe' or 'probe:quantity' with quantity one of "
                          f"{list(QUANTITIES[:2 + scene.dim])}")

@@ -309,7 +309,9 @@ def _plan(scene, params, t_end, dt, dt_factor, integrator, stabilization, save, 
     if abs(n_steps * dt - (t_end - t0)) > 1e-9 * (t_end - t0):  # keep a dt that already fits: restarts match
         dt = (t_end - t0) / n_steps
     chunk = adjoint.chunk_length(n_steps, chunk)
-    capacity = max(1, int(chunk))
+    # the host path's record buffers: ``chunk`` rows (one compilation for every run up to it), no more
+    # than the run needs when ``chunk`` is larger (traced_run's unbounded chunk, run on concrete values)
+    capacity = max(1, min(int(chunk), max(n_steps, 2000)))
     n_records = -(-n_steps // save.every)
     saved = jax.eval_shape(lambda s: _adjoints.record(model, params, s, save), state)
     warn_run_length(n_steps, n_records * sum(leaf.size * leaf.dtype.itemsize for leaf in jax.tree_util.tree_leaves(saved)),

@@ -6,6 +6,7 @@ generalize, HDF5 records, and contradictions refused. The strip footing on a mes
 import dataclasses
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -14,6 +15,7 @@ from otmjax import scenes
 from otmjax.io import read_h5, write_h5
 from otmjax.loads import Harmonic, Ramp
 from otmjax.scenes.mesh import from_mesh, rectangle_mesh
+from otmjax.sweep import traced_run
 
 PARAMS = otmjax.Params(E=30e6, nu=0.2, n0=0.3, k=1e-3, Kw=1e8, rho_s=2000.0, rho_w=1000.0, load=5000.0)
 WIDTH, H, DELTA = 0.125, 1.0, 1e-4  # the oedometer's sample and the plate's push [m]
@@ -34,7 +36,7 @@ def pushed():
 
 
 def test_a_plate_under_displacement_control_meets_the_drained_stiffness_and_the_supports_balance_it(pushed):
-    scene, res = pushed
+    _scene, res = pushed
     m = float(PARAMS.constrained_modulus)
     drained = m * DELTA / H * WIDTH  # N/m: the drained oedometer's stress M δ/H over the plate's width
     t, force = np.asarray(res.times), np.asarray(res.plates["top"]["force"])
@@ -74,7 +76,7 @@ def test_a_named_motion_is_the_scene_wide_prescribed_displacement():
 def test_a_named_load_with_its_own_history_is_the_scene_load_with_that_history():
     jax.config.update("jax_enable_x64", True)
     mesh = rectangle_mesh(0.25, 1.0, 0.125, strips={"strip": ("top", 0.0, 0.125)})
-    common = dict(fixed=SIDES, drained=("top", "strip"), probes=(("mid", (0.125, 0.5)),), t_end=0.04, reactions=False)
+    common = {"fixed": SIDES, "drained": ("top", "strip"), "probes": (("mid", (0.125, 0.5)),), "t_end": 0.04, "reactions": False}
     named = from_mesh(mesh, pressure={"strip": {"factor": 2.0, "history": Harmonic(10.0)}, "top": 1.0},
                       load_history=Ramp(0.02), **common)
     assert [load.name for load in named.loads] == ["strip"] and not named.supports
@@ -135,3 +137,50 @@ def test_the_strip_footing_on_a_mesh_file_reproduces_the_box_peak_pw(tmp_path):
     # applied 6 MN/m (a dynamic load: measured 0.1 %)
     i = int(np.argmin(np.abs(np.asarray(b.times) - 0.1)))
     assert -float(b.reactions["base"][i, 1]) == pytest.approx(float(params.load) * 1.0, rel=0.01)
+
+
+def _coarse_oedometer(t_end):
+    return from_mesh(rectangle_mesh(WIDTH, H, 0.125), fixed=SIDES, drained=("top",), t_end=t_end,
+                     plates={"top": {"displacement": DELTA, "history": Ramp(0.05), "tangential": "fixed"}})
+
+
+def test_the_plate_force_and_reactions_are_differentiable_with_respect_to_k():
+    """d(∫ plate force)/dk and d(∫ base reaction)/dk by reverse mode against central differences (float64)."""
+    jax.config.update("jax_enable_x64", True)
+    scene = _coarse_oedometer(0.1)
+
+    def total(log_k):
+        res = traced_run(scene, PARAMS.replace(k=jnp.exp(log_k)), stabilization="none", dt=2e-4)
+        return jnp.sum(res.plates["top"]["force"]) + 0.5 * jnp.sum(res.reactions["base"][:, 1])
+
+    x0, eps = float(np.log(1e-3)), 1e-4
+    grad = float(jax.grad(total)(x0))
+    fd = (float(total(x0 + eps)) - float(total(x0 - eps))) / (2 * eps)
+    # central differences at eps = 1e-4 in log k: truncation ~eps² × the third derivative, far below 1e-5
+    assert grad == pytest.approx(fd, rel=1e-5)
+    assert abs(grad) > 1.0  # k moves the force: the relaxation rate is c_v ∝ k
+
+
+@pytest.mark.slow  # 70 s: 15 Adam steps, each a forward and reverse run of 1,600 steps
+def test_k_is_recovered_from_the_plate_force_and_the_base_reaction():
+    """A twin experiment: data from a run at k = 1e-3 m/s (the plate's force and the base's reaction as they
+    relax from undrained to drained), the fit from 3× off: k to 1 % (measured 0.28 % in 15 steps)."""
+    jax.config.update("jax_enable_x64", True)
+    scene = _coarse_oedometer(0.3)
+    opts = {"stabilization": "none", "record_every": 20}
+    res = otmjax.simulate(scene, PARAMS, **opts)
+    t = np.asarray(res.times)
+    data = {"plate:top:force": (t, np.asarray(res.plates["top"]["force"])),
+            "reaction:base:y": (t, np.asarray(res.reactions["base"][:, 1]))}
+    fit = otmjax.calibrate(scene, PARAMS.replace(k=3e-3), data, fit=("k",), steps=15, sim_kwargs=opts)
+    assert float(fit.params.k) == pytest.approx(1e-3, rel=0.01)
+
+
+def test_series_naming_a_missing_plate_or_support_are_refused():
+    scene = _coarse_oedometer(0.1)
+    t = np.array([0.05, 0.1])
+    for name, message in (("plate:lid:force", "has no plate 'lid'"), ("reaction:side:x", "has no reaction 'side'"),
+                          ("plate:top:speed", "quantity one of \\['force', 'displacement'\\]"),
+                          ("reaction:base:z", "quantity one of \\['x', 'y'\\]")):
+        with pytest.raises(ValueError, match=message):
+            otmjax.calibrate(scene, PARAMS, {name: (t, t)}, fit=("k",), steps=1)
