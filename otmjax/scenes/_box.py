@@ -6,7 +6,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..layouts import axis, rectangle
+from ..layouts import axis
 from .column import _tributary
 
 
@@ -43,21 +43,14 @@ class Box(NamedTuple):
 
 
 def box(width: float, height: float, h: float, points_per_cell: int = 1) -> Box:
-    """The uniform layout of a ``width`` × ``height`` m box at spacing ``h`` (one point per cell default)."""
+    """The uniform layout of a ``width`` × ``height`` m box at spacing ``h`` (one point per cell default):
+    ``scenes.mesh.grid_layout``'s sides and boundary integrals, as masks."""
+    from .mesh import grid_layout
+
     xs, ys = axis(h, length=width), axis(h, length=height)
     for name, coords, length in (("width", xs, width), ("height", ys, height)):
         if abs(coords[-1] - length) > 1e-9 * length:
             raise ValueError(f"{name} {length:g} m is not a whole number of spacings h = {h:g} m")
-    lay = rectangle(xs, ys, points_per_cell=points_per_cell)
-    nodes = np.asarray(lay.nodes, float)
-    tol = 1e-9 * max(width, height)
-    left, right = np.abs(nodes[:, 0]) < tol, np.abs(nodes[:, 0] - width) < tol
-    base, top = np.abs(nodes[:, 1]) < tol, np.abs(nodes[:, 1] - height) < tol
-    boundary = np.zeros_like(nodes)
-    boundary[top, 1] += _tributary(nodes[top, 0])
-    boundary[base, 1] -= _tributary(nodes[base, 0])
-    boundary[right, 0] += _tributary(nodes[right, 1])
-    boundary[left, 0] -= _tributary(nodes[left, 1])
-    points = np.asarray(lay.points, float)
-    return Box(nodes, points, np.asarray(lay.volumes, float), np.full(len(points), float(h)),
-               left, right, base, top, boundary, float(h))
+    lay = grid_layout(xs, ys, points_per_cell)
+    sides = [lay.nodes_on(side) for side in ("left", "right", "base", "top")]
+    return Box(lay.nodes, lay.points, lay.volumes, np.full(len(lay.points), float(h)), *sides, lay.boundary, float(h))

@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 
 from .. import analytic
-from ..layouts import axis, rectangle
+from ..layouts import axis
 from ..loads import Ramp
 from ..params import Params
 from ..scene import Scene
+from .mesh import grid_layout
 
 # Sabetamal et al. layout used by the paper (§5.1): 0.25 m in the top metre, 0.5 m below.
 PAPER_SPACING = ((9.0, 0.5), (1.0, 0.25))
@@ -63,31 +64,18 @@ def column(
         raise ValueError(f"column spacing segments sum to {ys[-1]:g} m, but height = {height:g} m")
     hx = width_spacing or float(np.min(np.diff(ys)))
     xs = axis(float(hx), length=width)
-    lay = rectangle(xs, ys, points_per_cell=points_per_cell)
-    # h at a point = the smallest edge of its cell: LME β = γ/h² and α = τ0 h/(ρVc) must resolve the finer
-    # direction (cells are 0.25 × 0.5 m below the top metre), or the α-terms break the explicit
-    # diffusion limit across the narrow direction (measured: ρ = 1.001 at τ0 = 0.5 with the largest edge).
-    ix = np.clip(np.searchsorted(xs, lay.points[:, 0]) - 1, 0, len(xs) - 2)
-    iy = np.clip(np.searchsorted(ys, lay.points[:, 1]) - 1, 0, len(ys) - 2)
-    spacing_p = np.minimum(np.diff(xs)[ix], np.diff(ys)[iy])
-    nodes = np.asarray(lay.nodes, dtype=float)
-    tol = 1e-9 * height
-    left, right = np.abs(nodes[:, 0]) < tol, np.abs(nodes[:, 0] - width) < tol
-    base, top = np.abs(nodes[:, 1]) < tol, np.abs(nodes[:, 1] - height) < tol
+    lay = grid_layout(xs, ys, points_per_cell)  # its sides, boundary integrals and per-point spacing
+    nodes = lay.nodes
+    left, right, base, top = (lay.nodes_on(side) for side in ("left", "right", "base", "top"))
     fixed = np.stack([left | right, base], axis=1)
-    boundary = np.zeros_like(nodes)  # ∮ N_a n dΓ, lumped by the trapezoid rule on each side
-    boundary[top, 1] += _tributary(nodes[top, 0])
-    boundary[base, 1] -= _tributary(nodes[base, 0])
-    boundary[right, 0] += _tributary(nodes[right, 1])
-    boundary[left, 0] -= _tributary(nodes[left, 1])
     traction = np.zeros_like(nodes)
-    traction[top, 1] = -_tributary(nodes[top, 0])  # pressure q on the top: f = -q ∮ N n dΓ per unit q
+    traction[top, 1] = -lay.integral("top")[top, 1]  # pressure q on the top: f = -q ∮ N n dΓ per unit q
     probes = tuple((f"z={z:g}", (width / 2.0, height - z)) for z in probe_depths if 0 <= z <= height)
     material = material or EhlersEipper()
     return Scene(**_layers(layers, layer_materials or {}, material, height, lay.points[:, 1], ys),
-        name=name, nodes=nodes, points=np.asarray(lay.points, float), volumes=np.asarray(lay.volumes, float),
-        point_spacing=spacing_p, fixed=fixed, drained=top, traction=traction,
-        boundary=boundary,
+        name=name, nodes=nodes, points=lay.points, volumes=lay.volumes,
+        point_spacing=lay.point_spacing, fixed=fixed, drained=top, traction=traction,
+        boundary=lay.boundary,
         material=material, load_history=load_history, probes=probes,
         snapshot_times=tuple(snapshot_times), t_end=t_end, remap_every=remap_every, neighbor_every=neighbor_every,
         capacity_slack=capacity_slack, profile_x=_nearest(xs, width / 2.0), **scene_options,
