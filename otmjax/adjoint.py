@@ -35,11 +35,22 @@ def probe_values(model, s):
     return pw, u
 
 
-def record(model, params, s, save: SaveAt | None):
+def record(model, params, s, save: SaveAt | None, last=None):
     """One record: (t, probe pw, probe u, ``save.fn``'s pytree or (), the plates' displacement and force,
-    the supports' reactions)."""
-    saved = () if save is None or save.fn is None else save.fn(model, params, s)
-    reactions, moved = _conditions.records(model, params, s)
+    the supports' reactions). With ``save.every`` > 1 and the chunk's ``last`` step, ``fn`` and the
+    reactions (a pass over the neighbour table each) are computed only on the steps the host keeps (on
+    the cadence, and the chunk's last), zeros on the others, which ``simulate._thin`` drops."""
+    def extra(s):
+        saved = () if save is None or save.fn is None else save.fn(model, params, s)
+        return saved, _conditions.records(model, params, s)
+
+    shapes = jax.eval_shape(extra, s)
+    if save is None or save.every == 1 or last is None or not jax.tree_util.tree_leaves(shapes):
+        saved, (reactions, moved) = extra(s)
+    else:
+        due = (s.step % save.every == 0) | (s.step == last)
+        saved, (reactions, moved) = jax.lax.cond(
+            due, extra, lambda s: jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), shapes), s)
     return (s.t, *probe_values(model, s), saved, {**_plates.records(model.scene, s), **moved}, reactions)
 
 
@@ -66,7 +77,7 @@ def _run_chunk(integrator, model, params, state, dt, n, save=None, meter=None):
 
     def body(s, _):
         s = _one_step(integrator, model, params, s, state, dt)
-        return s, record(model, params, s, save)
+        return s, record(model, params, s, save, state.step + n)
 
     every = 0 if meter is None else meter.every or max(1, getattr(meter, "n_steps", n) // 100)
     if not every or every >= n:
@@ -113,7 +124,8 @@ def _run_chunk_dynamic(integrator, model, params, state, dt, n, capacity: int, s
     def body(i, carry):
         s, buf = carry
         s = _one_step(integrator, model, params, s, state, dt)
-        return s, jax.tree_util.tree_map(lambda b, r: b.at[i].set(r), buf, record(model, params, s, save))
+        return s, jax.tree_util.tree_map(lambda b, r: b.at[i].set(r), buf, record(model, params, s, save,
+                                                                                   state.step + n))
 
     return _checked(model, params, jax.lax.fori_loop(0, n, body, (state, buf)))
 

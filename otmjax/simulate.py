@@ -309,6 +309,9 @@ def _plan(scene, params, t_end, dt, dt_factor, integrator, stabilization, save, 
     if abs(n_steps * dt - (t_end - t0)) > 1e-9 * (t_end - t0):  # keep a dt that already fits: restarts match
         dt = (t_end - t0) / n_steps
     chunk = adjoint.chunk_length(n_steps, chunk)
+    # the chunks compute SaveAt.fn and the reactions on the steps the loop keeps (by global step number),
+    # which they can tell only from a concrete first step
+    every = save.every if not _is_traced(state.step) else 1
     # the host path's record buffers: ``chunk`` rows (one compilation for every run up to it), no more
     # than the run needs when ``chunk`` is larger (traced_run's unbounded chunk, run on concrete values)
     capacity = max(1, min(int(chunk), max(n_steps, 2000)))
@@ -321,7 +324,7 @@ def _plan(scene, params, t_end, dt, dt_factor, integrator, stabilization, save, 
     in_graph = meter if traced and meter.enabled else None  # traced runs call the meter from the graph
     return _Run(scene, params, model, integ, stab, save, state, t0, dt, dt_crit, dt_diff, n_steps,
                 max(1, min(int(chunk), n_steps)), capacity, snap_steps, traced,
-                adjoint.runner(traced, capacity, _saveat.SaveAt(fn=save.fn), in_graph), meter, warn_steps)
+                adjoint.runner(traced, capacity, _saveat.SaveAt(fn=save.fn, every=every), in_graph), meter, warn_steps)
 
 
 def _loop(run: _Run, stop) -> Result:
@@ -346,11 +349,15 @@ def _loop(run: _Run, stop) -> Result:
             if failure is not None:
                 state, k, diverged_at, report = diagnose(run.integ, run.model, run.params, chunk_start, state, rec,
                                                          failure, first_step + step, run.dt, run.capacity)
-                records.append(_thin(jax.tree_util.tree_map(lambda r, k=k: r[:k], rec), step, every, step + k))
+                kept = _thin(jax.tree_util.tree_map(lambda r, k=k: r[:k], rec), first_step + step, every,
+                             first_step + step + k)
+                if (first_step + step + k) % every:  # off the cadence: its fn and reactions were not computed
+                    kept = _last_recorded_on(run, kept, state)
+                records.append(kept)
                 step += k
                 snapshots.append(_snapshot(run.model, state))
                 break
-        records.append(_thin(rec, step, every, n_steps))
+        records.append(_thin(rec, first_step + step, every, first_step + n_steps))
         step += n
         if run.traced:  # snapshots, progress and interrupts are the host's
             continue
@@ -363,7 +370,7 @@ def _loop(run: _Run, stop) -> Result:
             interrupted = {"step": first_step + step, "t": float(state.t), "signal": stop.signal}
             report = (f"interrupted by {stop.signal} at step {first_step + step}, t = {float(state.t):.6g} s "
                       f"({step}/{n_steps} steps of this run): the records end there")
-            if step % every:  # the records end where the run stopped, off the cadence or not
+            if (first_step + step) % every:  # the records end where the run stopped, off the cadence or not
                 records.append(jax.tree_util.tree_map(lambda r: r[-1:], rec))
             if step not in run.snap_steps:
                 snapshots.append(_snapshot(run.model, state))
@@ -387,9 +394,20 @@ def _result(scene, records, snapshots, state, info) -> Result:
     return Result(times, probes, snapshots, state, info, saved, plates, reactions)
 
 
+def _last_recorded_on(run: _Run, rec, state):
+    """``rec`` with its last row recorded anew on ``state`` whole (the chunks compute ``SaveAt.fn`` and the
+    reactions only on the cadence and at their ends, ``adjoint.record``)."""
+    fresh = _record_now(run.model, run.params, state, _saveat.SaveAt(fn=run.save.fn))
+    return jax.tree_util.tree_map(lambda r, f: np.concatenate([np.asarray(r)[:-1], np.asarray(f)[None]]), rec, fresh)
+
+
+_record_now = eqx.filter_jit(_adjoints.record)
+
+
 def _thin(rec, step, every, last):
-    """The records of steps step+1 .. step+len(rec) that fall on the cadence ``every`` (and the run's last
-    step ``last``, so a history always ends where the run did)."""
+    """The records of steps step+1 .. step+len(rec) (global step numbers: a resumed run keeps the cadence
+    of the run it continues) that fall on the cadence ``every`` (and the run's last step ``last``, so a
+    history always ends where the run did)."""
     if every == 1:
         return rec
     count = rec[0].shape[0]

@@ -84,3 +84,34 @@ def test_snapshot_times_as_an_array_and_twice():
     for _ in range(2):
         res = simulate(SCENE, PARAMS, t_end=0.02, dt=DT, saveat=SaveAt(times=times))
         assert [round(s["t"], 9) for s in res.snapshots] == [0.01, 0.02]
+
+
+def test_fn_on_a_sparse_cadence_is_what_every_step_records_at_the_kept_steps_and_resumes_on_it():
+    """The chunks compute ``fn`` only on the kept steps (``adjoint.record``): off-cadence chunk ends (chunk
+    = 13, every = 5) and a resumed run give the values a record of every step has, at the same global
+    steps (a resumed run keeps the cadence of the run it continues)."""
+    jax.config.update("jax_enable_x64", True)
+    full = simulate(SCENE, PARAMS, t_end=40 * DT, dt=DT, chunk=13, saveat=SaveAt(fn=reaction_force))
+    sparse = simulate(SCENE, PARAMS, t_end=40 * DT, dt=DT, chunk=13, saveat=SaveAt(every=5, fn=reaction_force))
+    steps = np.arange(5, 41, 5)
+    np.testing.assert_array_equal(np.asarray(sparse.times), np.asarray(full.times)[steps - 1])
+    np.testing.assert_allclose(np.asarray(sparse.saved), np.asarray(full.saved)[steps - 1], rtol=1e-12, atol=1e-9)
+    assert np.abs(np.asarray(sparse.saved)).min() > 0  # computed on every kept step, none left at zero
+    head = simulate(SCENE, PARAMS, t_end=12 * DT, dt=DT, chunk=13, saveat=SaveAt(every=5, fn=reaction_force))
+    rest = simulate(SCENE, PARAMS, t_end=40 * DT, dt=DT, chunk=13, initial_state=head.final,
+                    saveat=SaveAt(every=5, fn=reaction_force))
+    np.testing.assert_allclose(np.asarray(rest.times), np.asarray(full.times)[np.arange(15, 41, 5) - 1], rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(rest.saved), np.asarray(full.saved)[np.arange(15, 41, 5) - 1], rtol=1e-9,
+                               atol=1e-6)
+
+
+def test_a_diverged_run_records_fn_on_its_last_state_off_the_cadence():
+    import jax.numpy as jnp
+
+    from test_robust import diverging_run
+
+    scene, params, t_end, _ = diverging_run()
+    res = simulate(scene, params, t_end=t_end, dt_factor=0.9, integrator="predictor-corrector", stabilization="none",
+                   saveat=SaveAt(every=7, fn=lambda m, p, s: jnp.max(jnp.abs(s.pw))))
+    assert res.info["diverged_at"]["step"] % 7  # its last record is off the cadence
+    assert float(res.saved[-1]) == float(jnp.max(jnp.abs(res.final.pw))) > 0
