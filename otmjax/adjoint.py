@@ -37,7 +37,7 @@ def probe_values(model, s):
 
 def record(model, params, s, save: SaveAt | None, last=None):
     """One record: (t, probe pw, probe u, ``save.fn``'s pytree or (), the plates' displacement and force,
-    the supports' reactions). With ``save.every`` > 1 and the chunk's ``last`` step, ``fn`` and the
+    the supports' reactions). With ``save.every`` > 1 and ``last()`` the chunk's last step, ``fn`` and the
     reactions (a pass over the neighbour table each) are computed only on the steps the host keeps (on
     the cadence, and the chunk's last), zeros on the others, which ``simulate._thin`` drops."""
     def extra(s):
@@ -48,7 +48,7 @@ def record(model, params, s, save: SaveAt | None, last=None):
     if save is None or save.every == 1 or last is None or not jax.tree_util.tree_leaves(shapes):
         saved, (reactions, moved) = extra(s)
     else:
-        due = (s.step % save.every == 0) | (s.step == last)
+        due = (s.step % save.every == 0) | (s.step == last())
         saved, (reactions, moved) = jax.lax.cond(
             due, extra, lambda s: jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), shapes), s)
     return (s.t, *probe_values(model, s), saved, {**_plates.records(model.scene, s), **moved}, reactions)
@@ -77,7 +77,7 @@ def _run_chunk(integrator, model, params, state, dt, n, save=None, meter=None):
 
     def body(s, _):
         s = _one_step(integrator, model, params, s, state, dt)
-        return s, record(model, params, s, save, state.step + n)
+        return s, record(model, params, s, save, lambda: state.step + n)
 
     every = 0 if meter is None else meter.every or max(1, getattr(meter, "n_steps", n) // 100)
     if not every or every >= n:
@@ -125,7 +125,7 @@ def _run_chunk_dynamic(integrator, model, params, state, dt, n, capacity: int, s
         s, buf = carry
         s = _one_step(integrator, model, params, s, state, dt)
         return s, jax.tree_util.tree_map(lambda b, r: b.at[i].set(r), buf, record(model, params, s, save,
-                                                                                   state.step + n))
+                                                                                   lambda: state.step + n))
 
     return _checked(model, params, jax.lax.fori_loop(0, n, body, (state, buf)))
 
