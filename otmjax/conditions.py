@@ -73,7 +73,6 @@ def check(scene) -> None:
     if scene.load_tractions is not None and scene.load_tractions.shape[1:] != (nn, d):
         raise ValueError(f"scene {scene.name!r}: load_tractions has shape {scene.load_tractions.shape}, "
                          f"expected ({len(scene.loads)}, {nn}, {d})")
-    names = [m.name for m in scene.motions] + [load.name for load in scene.loads]
     for motion in scene.motions:
         idx = np.asarray(motion.nodes)
         if len(motion.displacement) != d:
@@ -91,8 +90,11 @@ def check(scene) -> None:
             raise ValueError(f"support {name!r} has no nodes")
         if not comps or not scene.fixed[np.ix_(idx, list(comps))].all():
             raise ValueError(f"support {name!r}: its components {list(comps)} must be fixed or prescribed on its nodes")
-    if len(set(names)) != len(names) or len({s[0] for s in scene.supports}) != len(scene.supports):
-        raise ValueError(f"scene {scene.name!r}: named loads, motions or supports repeat a name ({names})")
+    for what, group in (("named loads", [load.name for load in scene.loads]),
+                        ("prescribed displacements", [m.name for m in scene.motions]),
+                        ("supports", [support[0] for support in scene.supports])):
+        if len(set(group)) != len(group):
+            raise ValueError(f"scene {scene.name!r}: its {what} repeat a name ({group}): one per boundary")
 
 
 def external_force(scene, params, t, mass, dtype):

@@ -18,6 +18,7 @@ by ``otmjax check FILE.toml``. Every error names the file, the table and the key
     fixed = "x"                             # also: pressure = factor (× params.load × [load] history)
     [boundaries.footing]                    #   or with its own history, and prescribed displacements [m]:
     pressure = { factor = 1.0, history = "harmonic:5" }
+    # traction = { x = 0.2, history = "ramp:1" }       (a shear: x × params.load [Pa])
     # displacement = { y = -0.01, history = "ramp:1" }; plate = { displacement = 0.01, tangential = "fixed" }
     [load]
     history = "ramp:2.0"                    # "step", "ramp:T", "harmonic:f", { csv = "load.csv" },
@@ -41,7 +42,7 @@ from .regions import REGION_FIELDS
 TOP = {"title", "material", "geometry", "params", "regions", "boundaries", "load", "probes", "run"}
 GEOMETRY = {"mesh", "box", "layers"}
 BOX = {"width", "height", "spacing"}
-BOUNDARY = {"fixed", "drained", "pressure", "plate", "displacement"}
+BOUNDARY = {"fixed", "drained", "pressure", "traction", "plate", "displacement"}
 PLATE = {"force", "displacement", "history", "tangential"}
 PRESSURE = {"factor", "history"}
 RUN_SIMULATE = {"t_end", "integrator", "stabilization", "dt", "dt_factor", "record_every", "snapshot_times"}
@@ -214,7 +215,7 @@ def _params(r, table, regions):
 def _boundaries(r, table, lay):
     from .scenes.mesh import _plate
 
-    fixed, drained, pressure, plates, axes, displacement = {}, [], {}, {}, {}, {}
+    fixed, drained, pressure, plates, axes, displacement, traction = {}, [], {}, {}, {}, {}, {}
     for name, conditions in table.items():
         where = f"boundaries.{name}"
         if not isinstance(conditions, dict):
@@ -241,6 +242,16 @@ def _boundaries(r, table, lay):
                                   "history": r.history(f"{where}.pressure", "history", spec.get("history", "step"))}
             else:
                 pressure[name] = r.number(where, "pressure", spec)
+        if "traction" in conditions:
+            spec = conditions["traction"]
+            comps = set("xyz"[:lay.dim])
+            if not isinstance(spec, dict) or not set(spec) & comps:
+                raise r.error(where, "traction", f"{spec!r}: give {{ x = factor, history = \"ramp:T\" }} (× params.load "
+                              f"[Pa]) with one or more of {sorted(comps)}")
+            r.known(f"{where}.traction", spec, comps | {"history"})
+            traction[name] = {c: r.number(f"{where}.traction", c, v) for c, v in spec.items() if c != "history"}
+            if "history" in spec:
+                traction[name]["history"] = r.history(f"{where}.traction", "history", spec["history"])
         if "displacement" in conditions:
             spec = conditions["displacement"]
             comps = set("xyz"[:lay.dim])
@@ -276,10 +287,10 @@ def _boundaries(r, table, lay):
                 axes[name] = _plate(lay, name, plates[name]).normal[1]  # its normal along an axis
             except ValueError as err:
                 raise r.error(where, "plate", str(err)) from None
-            for other in ("pressure", "displacement"):
+            for other in ("pressure", "traction", "displacement"):
                 if other in conditions:
                     raise r.error(where, "plate", f"a plate and a {other} on one boundary: the plate carries the "
-                                  "load" if other == "pressure" else "a plate and a prescribed displacement on one "
+                                  "load" if other != "displacement" else "a plate and a prescribed displacement on one "
                                   "boundary contradict each other: the plate's motion is its own")
     # a plate's normal component fixed on any of its nodes (by this or another boundary) contradicts it
     for name, axis in axes.items():
@@ -290,7 +301,7 @@ def _boundaries(r, table, lay):
                 raise r.error(where, "fixed", f"fixes {axis} on nodes of the plate on {name!r}, which moves along "
                               f"{axis}: a plate and a fixed or prescribed component contradict each other")
     return {"fixed": fixed, "drained": tuple(drained), "pressure": pressure, "plates": plates,
-            "displacement": displacement}
+            "displacement": displacement, "traction": traction}
 
 
 def _run(r, table):

@@ -88,6 +88,19 @@ def test_a_named_load_with_its_own_history_is_the_scene_load_with_that_history()
     assert np.abs(a.probes["mid"]["pw"]).max() > 100.0  # it was loaded
 
 
+def test_a_traction_by_name_is_the_vector_times_the_boundary_measure():
+    """The nodal forces of ``traction={b: {...}}`` (t ∮ N dΓ) against the pressure path (−p ∮ N n dΓ): a
+    downward unit traction on the top is a unit pressure, bit for bit; a shear on the right side sums to
+    the shear × its length."""
+    mesh = rectangle_mesh(0.5, 1.0, 0.125)
+    pressed = from_mesh(mesh, fixed=SIDES, pressure={"top": 1.0})
+    pulled = from_mesh(mesh, fixed=SIDES, traction={"top": {"y": -1.0}})
+    np.testing.assert_array_equal(pulled.traction, pressed.traction + 0.0)
+    sheared = from_mesh(mesh, fixed={"base": "xy"}, traction={"right": {"y": 0.3, "history": Ramp(0.5)}})
+    assert [load.name for load in sheared.loads] == ["right (traction)"] and not np.any(sheared.traction)
+    np.testing.assert_allclose(sheared.load_tractions[0].sum(axis=0), [0.0, 0.3 * 1.0], atol=1e-15)
+
+
 def test_reactions_are_written_and_read_back(pushed, tmp_path):
     _, res = pushed
     write_h5(tmp_path / "r.h5", res)
@@ -105,6 +118,7 @@ def test_reactions_are_written_and_read_back(pushed, tmp_path):
     ({"displacement": {"top": {"y": 1e-3}}, "plates": {"top": {"force": 1.0}}}, "fixed or prescribed"),
     ({"pressure": {"top": {"factor": 1.0, "when": 2}}}, r"unknown key\(s\) \['when'\]"),
     ({"fixed": {"base": "w"}}, r"fixed\['base'\] = 'w'"),
+    ({"traction": {"top": {"z": 1.0}}}, r"traction\['top'\] = \{'z': 1.0\}: give"),
 ])
 def test_contradictory_or_unknown_conditions_are_refused(kwargs, message):
     conditions = {"fixed": SIDES, "drained": ("top",), **kwargs}

@@ -110,6 +110,9 @@ BAD = [  # (edit of GOOD, the table and key the message must name, what it says)
      "a displacement naming no component"),
     (("history = \"ramp:0.1\"", "history = \"harmonic\""), r"\[boundaries.top.plate\] history: 'harmonic'",
      "a harmonic history without its frequency"),
+    (("drained = true", "drained = true\ntraction = { x = 1.0 }"),
+     r"\[boundaries.top\] plate: a plate and a traction on one boundary", "a rigid plate and a traction"),
+    (("fixed = \"xy\"", "traction = { z = 1.0 }"), r"\[boundaries.base\] traction: .* give", "a 2-D traction along z"),
 ]
 
 

@@ -63,6 +63,13 @@ class MeshLayout(NamedTuple):
         mask[facets.ravel()] = True
         return mask
 
+    def measure(self, name: str) -> np.ndarray:
+        """(Nn,) ∮ N_a dΓ over the named boundary (its length or area shared by the facets' vertices)."""
+        facets, normals = self._facets(name)
+        out = np.zeros(len(self.nodes))
+        np.add.at(out, facets, np.repeat(np.linalg.norm(normals, axis=1)[:, None] / facets.shape[1], facets.shape[1], 1))
+        return out
+
     def integral(self, name: str) -> np.ndarray:
         """(Nn, d) ∮ N_a n dΓ over the named boundary, lumped as ``boundary``."""
         facets, normals = self._facets(name)
@@ -222,7 +229,7 @@ _AXES = {"x": 0, "y": 1, "z": 2}
 RAMP_1S = Ramp(1.0)  # the Scene's default load history
 
 
-def from_mesh(mesh, *, name: str = "mesh", fixed=None, drained=(), pressure=None, displacement=None,
+def from_mesh(mesh, *, name: str = "mesh", fixed=None, drained=(), pressure=None, traction=None, displacement=None,
               material=None, materials=None, plates=None, load_history=RAMP_1S, probes=(), t_end: float = 1.0,
               reactions: bool = True, **scene_options) -> Scene:
     """A ``Scene`` on a mesh (a ``meshio.Mesh``, a mesh file or a ``MeshLayout``), conditions by boundary name.
@@ -233,6 +240,9 @@ def from_mesh(mesh, *, name: str = "mesh", fixed=None, drained=(), pressure=None
         pressure: {boundary: factor}: a pressure factor × ``params.load`` × ``load_history(t)`` pushing on
             the boundary (positive: compression), as the nodal forces -factor ∮ N n dΓ; or {boundary:
             {"factor": f, "history": t -> factor}}: the same with the boundary's own history.
+        traction: {boundary: {"x": fx, "y": fy, ..., "history": t -> factor}}: a traction vector
+            (fx, fy, ...) × ``params.load`` [Pa] on the boundary, as the nodal forces t ∮ N dΓ (a shear on a
+            side: {"x": 1.0}); with its own history if "history" is given, else ``load_history``'s.
         displacement: {boundary: {"x": m, "y": m, ..., "history": t -> factor}}: the named components of
             the boundary's nodes move to value × history(t) (default history ``Ramp(1.0)``).
         plates: {boundary: {"force": N/m or N, "history": t -> factor, "tangential": "free" | "fixed"}}:
@@ -259,7 +269,7 @@ def from_mesh(mesh, *, name: str = "mesh", fixed=None, drained=(), pressure=None
     drained_mask = np.zeros(len(lay.nodes), bool)
     for boundary in ((drained,) if isinstance(drained, str) else drained):
         drained_mask |= lay.nodes_on(boundary)
-    traction = np.zeros_like(lay.nodes)
+    traction_force = np.zeros_like(lay.nodes)
     named_loads, tractions = [], []
     for boundary, spec in (pressure or {}).items():
         if isinstance(spec, dict):  # its own history: a named load
@@ -267,7 +277,17 @@ def from_mesh(mesh, *, name: str = "mesh", fixed=None, drained=(), pressure=None
             named_loads.append(NamedLoad(boundary, spec.get("history", RAMP_1S)))
             tractions.append(-float(spec.get("factor", 1.0)) * lay.integral(boundary))
         else:
-            traction -= float(spec) * lay.integral(boundary)
+            traction_force = traction_force - float(spec) * lay.integral(boundary)
+    for boundary, spec in (traction or {}).items():
+        if not isinstance(spec, dict) or not set(spec) & set("xyz"[:d]):
+            raise ValueError(f"traction[{boundary!r}] = {spec!r}: give {{'x': factor, ..., 'history': t -> factor}}")
+        _known(f"traction[{boundary!r}]", spec, set("xyz"[:d]) | {"history"})
+        force = lay.measure(boundary)[:, None] * np.array([float(spec.get(c, 0.0)) for c in "xyz"[:d]])[None, :]
+        if "history" in spec:
+            named_loads.append(NamedLoad(f"{boundary} (traction)", spec["history"]))
+            tractions.append(force)
+        else:
+            traction_force = traction_force + force
     motions = [_motion(lay, boundary, spec) for boundary, spec in (displacement or {}).items()]
     plate_list = []
     for boundary, spec in (plates or {}).items():
@@ -296,7 +316,7 @@ def from_mesh(mesh, *, name: str = "mesh", fixed=None, drained=(), pressure=None
     region_options = _regions(lay, material, materials or {})
     return Scene(**region_options, plates=tuple(plate_list), name=name, nodes=lay.nodes, points=lay.points,
                  volumes=lay.volumes, point_spacing=lay.point_spacing, fixed=fixed_mask | moved,
-                 drained=drained_mask, traction=traction, boundary=lay.boundary, material=material,
+                 drained=drained_mask, traction=traction_force, boundary=lay.boundary, material=material,
                  load_history=load_history, probes=tuple(probes), t_end=t_end, loads=tuple(named_loads),
                  load_tractions=np.stack(tractions) if tractions else None, motions=tuple(motions),
                  supports=supports, **scene_options)
