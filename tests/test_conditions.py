@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import otmjax
-from otmjax import scenes
+from otmjax import conditions, scenes
 from otmjax.io import read_h5, write_h5
 from otmjax.loads import Harmonic, Ramp
 from otmjax.scenes.mesh import from_mesh, rectangle_mesh
@@ -55,37 +55,44 @@ def test_a_plate_under_displacement_control_meets_the_drained_stiffness_and_the_
     assert set(res.reactions) == {"left", "right", "base", "top"}
 
 
-def test_a_named_motion_is_the_scene_wide_prescribed_displacement():
+def test_a_named_motion_is_the_scene_wide_prescribed_displacement(pushed):
     """The plate's Motion against ``Scene.prescribed`` × ``load_history`` (the path the vertical cut uses):
-    the same run to round-off, and the top's reaction against ``reaction_force``."""
-    jax.config.update("jax_enable_x64", True)
-    named = dataclasses.replace(_oedometer(), t_end=0.05)
+    the same displacements at every time, and the top's recorded reaction against ``reaction_force`` of
+    that scene on the same state."""
+    named, res = pushed
     top = np.flatnonzero(named.nodes[:, 1] == H)
     prescribed = np.zeros_like(named.nodes)
     prescribed[top, 1] = -DELTA  # per unit load: params.load = 1
     plain = dataclasses.replace(named, motions=(), supports=(), prescribed=prescribed, load_history=Ramp(0.1))
     params = PARAMS.replace(load=1.0)
-    a, b = (otmjax.simulate(s, params, stabilization="none") for s in (named, plain))
-    np.testing.assert_allclose(a.probes["mid"]["pw"], b.probes["mid"]["pw"], rtol=1e-12, atol=1e-9)
+    for t in (0.0, 0.03, 0.1, 0.4):
+        np.testing.assert_array_equal(np.asarray(conditions.prescribed_displacement(named, params, t)),
+                                      np.asarray(conditions.prescribed_displacement(plain, params, t)))
     model = otmjax.step.build_model(plain, params, otmjax.stabilization.get("none"))
     # no traction, no gravity on the plate's nodes: f_ext - f_int there is -f_int (the quasi-static reaction)
-    assert float(a.reactions["top"][-1, 1]) == pytest.approx(float(otmjax.reaction_force(model, params, b.final)[1]),
-                                                             rel=1e-10)
+    assert float(res.reactions["top"][-1, 1]) == pytest.approx(
+        float(otmjax.reaction_force(model, params, res.final)[1]), rel=1e-10)
 
 
 def test_a_named_load_with_its_own_history_is_the_scene_load_with_that_history():
-    jax.config.update("jax_enable_x64", True)
+    """The external forces of named loads against the scene-wide traction × load_history they generalize:
+    the same at every time, to round-off (the step reads nothing else of them)."""
     mesh = rectangle_mesh(0.25, 1.0, 0.125, strips={"strip": ("top", 0.0, 0.125)})
-    common = {"fixed": SIDES, "drained": ("top", "strip"), "probes": (("mid", (0.125, 0.5)),), "t_end": 0.04, "reactions": False}
+    common = {"fixed": SIDES, "drained": ("top", "strip"), "reactions": False}
     named = from_mesh(mesh, pressure={"strip": {"factor": 2.0, "history": Harmonic(10.0)}, "top": 1.0},
                       load_history=Ramp(0.02), **common)
     assert [load.name for load in named.loads] == ["strip"] and not named.supports
     # the same forces split the other way: the strip on the scene history, the rest named
     other = from_mesh(mesh, pressure={"strip": 2.0, "top": {"factor": 1.0, "history": Ramp(0.02)}},
                       load_history=Harmonic(10.0), **common)
-    a, b = (otmjax.simulate(s, PARAMS, stabilization="none") for s in (named, other))
-    np.testing.assert_allclose(a.probes["mid"]["pw"], b.probes["mid"]["pw"], rtol=1e-10, atol=1e-6)
-    assert np.abs(a.probes["mid"]["pw"]).max() > 100.0  # it was loaded
+    mass = np.ones(named.n_nodes)
+    for t in (0.0, 0.01, 0.03, 0.07):
+        a, b = (np.asarray(conditions.external_force(s, PARAMS, t, mass, np.float64)) for s in (named, other))
+        np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-12 * float(PARAMS.load))
+        assert t == 0.0 or np.abs(a).max() > 0.01 * float(PARAMS.load)  # loaded
+    # both parts: the strip's 2 × 0.125 m and the rest's 0.125 m of top, at their histories
+    np.testing.assert_allclose(a.sum(axis=0)[1], -float(PARAMS.load) * (2 * 0.125 * Harmonic(10.0)(0.07)
+                                                                       + 0.125 * Ramp(0.02)(0.07)), rtol=1e-12)
 
 
 def test_a_traction_by_name_is_the_vector_times_the_boundary_measure():
@@ -158,6 +165,7 @@ def _coarse_oedometer(t_end):
                      plates={"top": {"displacement": DELTA, "history": Ramp(0.05), "tangential": "fixed"}})
 
 
+@pytest.mark.slow  # 45 s cold (a reverse-mode compile); the twin calibration below differentiates them too
 def test_the_plate_force_and_reactions_are_differentiable_with_respect_to_k():
     """d(∫ plate force)/dk and d(∫ base reaction)/dk by reverse mode against central differences (float64)."""
     jax.config.update("jax_enable_x64", True)

@@ -86,6 +86,23 @@ def test_the_checks_run_in_the_graph_and_throw_raises_where_asked(tmp_path):
 
     final = jax.jit(lambda load: run(load).final)(params.load)
     assert (int(final.status), int(final.failed_step)) == (int(host.status), at["step"])
+    with pytest.raises(ValueError, match=f"initial_state diverged at step {at['step']}"):
+        otmjax.simulate(scene, params, **(kwargs | {"t_end": 2 * t_end}), initial_state=host.final)
+
+
+@pytest.mark.slow  # 35 s cold: four more compilations (vmap, throw under jit and vmap)
+def test_the_checks_hold_under_vmap_and_throw_raises_from_jit_and_vmap():
+    from otmjax.sweep import traced_run
+
+    scene, params, t_end, _ = diverging_run()
+    kwargs = {"t_end": t_end, "dt_factor": 0.9, "integrator": "predictor-corrector", "stabilization": "none"}
+    host = otmjax.simulate(scene, params, **kwargs)
+    at = host.info["diverged_at"]
+    kwargs["dt"] = host.info["dt"]
+
+    def run(load, throw=False):
+        return traced_run(scene, params.replace(load=load), **kwargs, throw=throw)
+
     # vmap: a member without load stays at rest (the unstable modes are never excited): status 0
     loads = np.array([0.0, float(params.load)])
     finals = jax.jit(jax.vmap(lambda load: run(load).final))(loads)
@@ -96,8 +113,6 @@ def test_the_checks_run_in_the_graph_and_throw_raises_where_asked(tmp_path):
     assert np.all(np.asarray(jax.jit(lambda load: run(load, throw=True).times)(0.0)) > 0)  # a good run passes
     with pytest.raises(Exception, match=f"the {at['check']} check failed"):  # every record is guarded
         jax.block_until_ready(jax.jit(lambda load: run(load, throw=True).probes["z=1"]["pw"])(params.load))
-    with pytest.raises(ValueError, match=f"initial_state diverged at step {at['step']}"):
-        otmjax.simulate(scene, params, **(kwargs | {"t_end": 2 * t_end}), initial_state=host.final)
 
 
 def test_cli_exits_non_zero_and_writes_a_diverged_run(tmp_path, capsys):

@@ -107,7 +107,6 @@ def test_fn_on_a_sparse_cadence_is_what_every_step_records_at_the_kept_steps_and
 
 def test_a_diverged_run_records_fn_on_its_last_state_off_the_cadence():
     import jax.numpy as jnp
-
     from test_robust import diverging_run
 
     scene, params, t_end, _ = diverging_run()
