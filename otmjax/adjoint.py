@@ -39,7 +39,7 @@ def record(model, params, s, save: SaveAt | None, last=None):
     """One record: (t, probe pw, probe u, ``save.fn``'s pytree or (), the plates' displacement and force,
     the supports' reactions). With ``save.every`` > 1 and ``last()`` the chunk's last step, ``fn`` and the
     reactions (a pass over the neighbour table each) are computed only on the steps the host keeps (on
-    the cadence, and the chunk's last), zeros on the others, which ``simulate._thin`` drops."""
+    the cadence, and the chunk's last), zeros on the others, which ``saveat.thin`` drops."""
     def extra(s):
         saved = () if save is None or save.fn is None else save.fn(model, params, s)
         return saved, _conditions.records(model, params, s)

@@ -7,6 +7,7 @@ from collections.abc import Callable
 
 import equinox as eqx
 import jax
+import numpy as np
 
 
 class SaveAt(eqx.Module):
@@ -78,3 +79,29 @@ def check_fn(saveat: SaveAt, model, params, state) -> None:
     clash = sorted({n for n in names if names.count(n) > 1 or not n.strip("/") or "//" in n})
     if clash:  # they name the /saved datasets of the HDF5 file
         raise ValueError(f"SaveAt(fn={name}) returns leaves whose names clash or are empty as HDF5 paths: {clash}")
+
+
+def last_recorded_on(model, params, rec, state, fn):
+    """``rec`` with its last row recorded anew on ``state`` whole (the chunks compute ``SaveAt.fn`` and the
+    reactions only on the cadence and at their ends, ``adjoint.record``)."""
+    fresh = _record_now(model, params, state, SaveAt(fn=fn))
+    return jax.tree_util.tree_map(lambda r, f: np.concatenate([np.asarray(r)[:-1], np.asarray(f)[None]]), rec, fresh)
+
+
+@eqx.filter_jit
+def _record_now(model, params, state, save):
+    from .adjoint import record
+
+    return record(model, params, state, save)
+
+
+def thin(rec, step, every, last):
+    """The records of steps step+1 .. step+len(rec) (global step numbers: a resumed run keeps the cadence
+    of the run it continues) that fall on the cadence ``every`` (and the run's last step ``last``, so a
+    history always ends where the run did)."""
+    if every == 1:
+        return rec
+    count = rec[0].shape[0]
+    index = np.arange(step + 1, step + count + 1)
+    keep = np.nonzero((index % every == 0) | (index == last))[0]
+    return jax.tree_util.tree_map(lambda r: r[keep], rec)

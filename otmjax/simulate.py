@@ -349,15 +349,15 @@ def _loop(run: _Run, stop) -> Result:
             if failure is not None:
                 state, k, diverged_at, report = diagnose(run.integ, run.model, run.params, chunk_start, state, rec,
                                                          failure, first_step + step, run.dt, run.capacity)
-                kept = _thin(jax.tree_util.tree_map(lambda r, k=k: r[:k], rec), first_step + step, every,
+                kept = _saveat.thin(jax.tree_util.tree_map(lambda r, k=k: r[:k], rec), first_step + step, every,
                              first_step + step + k)
                 if (first_step + step + k) % every:  # off the cadence: its fn and reactions were not computed
-                    kept = _last_recorded_on(run, kept, state)
+                    kept = _saveat.last_recorded_on(run.model, run.params, kept, state, run.save.fn)
                 records.append(kept)
                 step += k
                 snapshots.append(_snapshot(run.model, state))
                 break
-        records.append(_thin(rec, first_step + step, every, first_step + n_steps))
+        records.append(_saveat.thin(rec, first_step + step, every, first_step + n_steps))
         step += n
         if run.traced:  # snapshots, progress and interrupts are the host's
             continue
@@ -392,25 +392,3 @@ def _result(scene, records, snapshots, state, info) -> Result:
     times, pw, u, saved, plates, reactions = jax.tree_util.tree_map(lambda *r: jnp.concatenate(r), *records)
     probes = {name: {"pw": pw[:, i], "u": u[:, i]} for i, (name, _) in enumerate(scene.probes)}
     return Result(times, probes, snapshots, state, info, saved, plates, reactions)
-
-
-def _last_recorded_on(run: _Run, rec, state):
-    """``rec`` with its last row recorded anew on ``state`` whole (the chunks compute ``SaveAt.fn`` and the
-    reactions only on the cadence and at their ends, ``adjoint.record``)."""
-    fresh = _record_now(run.model, run.params, state, _saveat.SaveAt(fn=run.save.fn))
-    return jax.tree_util.tree_map(lambda r, f: np.concatenate([np.asarray(r)[:-1], np.asarray(f)[None]]), rec, fresh)
-
-
-_record_now = eqx.filter_jit(_adjoints.record)
-
-
-def _thin(rec, step, every, last):
-    """The records of steps step+1 .. step+len(rec) (global step numbers: a resumed run keeps the cadence
-    of the run it continues) that fall on the cadence ``every`` (and the run's last step ``last``, so a
-    history always ends where the run did)."""
-    if every == 1:
-        return rec
-    count = rec[0].shape[0]
-    index = np.arange(step + 1, step + count + 1)
-    keep = np.nonzero((index % every == 0) | (index == last))[0]
-    return jax.tree_util.tree_map(lambda r: r[keep], rec)

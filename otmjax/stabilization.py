@@ -39,6 +39,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
+from .analytic import p_wave_speed
 from .upw import row_sums
 
 
@@ -87,6 +88,28 @@ def dynamic_weight(mass, v, storage, pw, q0: float):
     some = stored > jnp.finfo(pw.dtype).tiny
     ratio = kinetic / jnp.where(some, stored, 1.0)
     return jnp.where(some, jnp.tanh(ratio), jnp.where(kinetic > 0, 1.0, 0.0))
+
+
+def dme_alpha(params, s, h):
+    """α = τ0 h / (ρ Vc) per point (Eq. 29), Vc = sqrt((D + Kw/n)/ρ) (Eq. 14); ``params`` per point
+    (``regions.point_params``) in a scene with regions."""
+    vc = p_wave_speed(params.E, params.nu, s.n, params.rho_s, params.rho_w, params.Kw)
+    return params.tau0 * h / (s.rho * vc)
+
+
+def wide_gradient(model, s, pw, a_pw):
+    """-(1/ρ)× the "wide" pore-pressure gradient of the projection: ü_pw without its boundary term.
+
+    ü_pw = Ms⁻¹ Σ V pw ∇N = Ms⁻¹ (∮ N pw n − Σ V N ∇pw): on a surface that is neither drained (pw = 0) nor
+    fixed (ü_pw zeroed) the boundary term ∮ N pw n ≈ pw_a ∮ N_a n stays, and the projection would treat
+    it as a pressure gradient: on a sealed column it grew as 1.15ⁿ from round-off (measured, any dt, τ0,
+    k). Subtracting it (with the scene's lumped boundary integrals) leaves -Ms⁻¹ Σ V N ∇pw.
+    """
+    sc = model.scene
+    if sc.boundary is None:
+        return a_pw
+    boundary = jnp.asarray(sc.boundary, pw.dtype)
+    return jnp.where(jnp.asarray(sc.fixed), 0.0, a_pw - pw[:, None] * boundary / s.mass[:, None])
 
 
 def get(name) -> Stabilization:

@@ -16,7 +16,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import conditions, plates, regions, upw
-from .analytic import p_wave_speed
 from .checks import magnitude_limits
 from .conditions import gravity_vector, reaction_force  # noqa: F401 (reaction_force's home was here)
 from .lme import cutoff_radius, lme_shape_functions
@@ -24,7 +23,7 @@ from .materials._common import jacobian_minus_one, matmul
 from .neighbors import CellGrid, neighbor_table
 from .params import Params
 from .scene import Scene
-from .stabilization import Stabilization, dynamic_weight
+from .stabilization import Stabilization, dme_alpha, dynamic_weight, wide_gradient
 from .state import State
 
 
@@ -322,28 +321,6 @@ def _accelerate(model: Model, params: Params, s: State, pw, t, lump):
     return s, jnp.where(fixed, 0.0, acc), jnp.where(fixed, 0.0, acc_pw)
 
 
-def dme_alpha(params: Params, s: State, h):
-    """α = τ0 h / (ρ Vc) per point (Eq. 29), Vc = sqrt((D + Kw/n)/ρ) (Eq. 14); ``params`` per point
-    (``regions.point_params``) in a scene with regions."""
-    vc = p_wave_speed(params.E, params.nu, s.n, params.rho_s, params.rho_w, params.Kw)
-    return params.tau0 * h / (s.rho * vc)
-
-
-def _wide_gradient(model: Model, s: State, pw, a_pw):
-    """-(1/ρ)× the "wide" pore-pressure gradient of the projection: ü_pw without its boundary term.
-
-    ü_pw = Ms⁻¹ Σ V pw ∇N = Ms⁻¹ (∮ N pw n − Σ V N ∇pw): on a surface that is neither drained (pw = 0) nor
-    fixed (ü_pw zeroed) the boundary term ∮ N pw n ≈ pw_a ∮ N_a n stays, and the projection would treat
-    it as a pressure gradient: on a sealed column it grew as 1.15ⁿ from round-off (measured, any dt, τ0,
-    k). Subtracting it (with the scene's lumped boundary integrals) leaves -Ms⁻¹ Σ V N ∇pw.
-    """
-    sc = model.scene
-    if sc.boundary is None:
-        return a_pw
-    boundary = jnp.asarray(sc.boundary, pw.dtype)
-    return jnp.where(jnp.asarray(sc.fixed), 0.0, a_pw - pw[:, None] * boundary / s.mass[:, None])
-
-
 @jax.named_scope("pressure_rate")
 def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw, velocity_at_points=False):
     """Step 8 (Eq. 32): dpw/dt at nodes from the weak mass balance, stabilized; zero on drained nodes.
@@ -361,7 +338,7 @@ def pressure_rate(model: Model, params: Params, s: State, v, a, pw, a_pw, veloci
     sc = model.scene
     stab = model.stabilization
     nn, d = s.x.shape
-    wide = (_wide_gradient(model, s, pw, a_pw),) if stab.uses_alpha and stab.projection else ()
+    wide = (wide_gradient(model, s, pw, a_pw),) if stab.uses_alpha and stab.projection else ()
     if velocity_at_points:
         (velocity,), (grad_pw,), (div_a, *div_wide) = upw.point_sums(  # one pass over the table
             s.N, s.dN, s.nbr, values_and_gradients=(v,), gradients=(pw,), divergences=(a,) + wide)

@@ -28,7 +28,7 @@ def diffusion_time_step(model, params: Params, state, iterations: int = 40) -> f
     stabilization adds, α = τ0 h/(ρVc)), by power iteration on the initial state's operators. High
     permeability (k ≳ 1e-3 m/s) or a compact LME (large γ) can make it stricter than the CFL bound.
     """
-    from .step import dme_alpha
+    from .stabilization import dme_alpha
 
     sc = model.scene
     stab = model.stabilization

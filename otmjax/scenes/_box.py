@@ -45,7 +45,7 @@ class Box(NamedTuple):
 def box(width: float, height: float, h: float, points_per_cell: int = 1) -> Box:
     """The uniform layout of a ``width`` × ``height`` m box at spacing ``h`` (one point per cell default):
     ``scenes.mesh.grid_layout``'s sides and boundary integrals, as masks."""
-    from .mesh import grid_layout
+    from .structured import grid_layout
 
     xs, ys = axis(h, length=width), axis(h, length=height)
     for name, coords, length in (("width", xs, width), ("height", ys, height)):

@@ -9,7 +9,7 @@ from ..layouts import axis
 from ..loads import Ramp
 from ..params import Params
 from ..scene import Scene
-from .mesh import grid_layout
+from .structured import grid_layout
 
 # Sabetamal et al. layout used by the paper (§5.1): 0.25 m in the top metre, 0.5 m below.
 PAPER_SPACING = ((9.0, 0.5), (1.0, 0.25))

@@ -1,9 +1,41 @@
 """Structured meshes as ``meshio.Mesh`` es with gmsh physical groups (the box of the scene files, the tests'
-rectangles and blocks): the same path into ``scenes.from_mesh`` as a mesh read from a file."""
+rectangles and blocks): the same path into ``scenes.from_mesh`` as a mesh read from a file; and
+``grid_layout``, the ``MeshLayout`` of a tensor grid of quadrilaterals, of which the box and column
+builders are made."""
 
 from __future__ import annotations
 
 import numpy as np
+
+
+def grid_layout(xs, ys, points_per_cell: int = 1):
+    """The ``MeshLayout`` of the tensor grid ``xs`` × ``ys`` (increasing node coordinates, m): quadrilateral
+    cells with ``points_per_cell``² Gauss points each (``layouts.rectangle``), the sides "left", "right",
+    "base", "top" as named boundaries of segments between consecutive nodes, the boundary integrals
+    lumped from them as for any mesh (the trapezoid rule along each side), and each point's spacing the
+    smallest edge of its cell (LME β = γ/h² and α must resolve the finer direction). The box and column
+    builders are made of it."""
+    from ..layouts import rectangle
+    from .mesh import MeshLayout
+
+    xs, ys = np.asarray(xs, float), np.asarray(ys, float)
+    lay = rectangle(xs, ys, points_per_cell=points_per_cell)
+    nodes, points = np.asarray(lay.nodes, float), np.asarray(lay.points, float)
+    ix = np.clip(np.searchsorted(xs, points[:, 0]) - 1, 0, len(xs) - 2)
+    iy = np.clip(np.searchsorted(ys, points[:, 1]) - 1, 0, len(ys) - 2)
+    spacing = np.minimum(np.diff(xs)[ix], np.diff(ys)[iy])
+    index = {(round(float(x), 12), round(float(y), 12)): a for a, (x, y) in enumerate(nodes)}
+    node = lambda x, y: index[round(float(x), 12), round(float(y), 12)]
+    sides = {"left": ([node(xs[0], y) for y in ys], (-1.0, 0.0)), "right": ([node(xs[-1], y) for y in ys], (1.0, 0.0)),
+             "base": ([node(x, ys[0]) for x in xs], (0.0, -1.0)), "top": ([node(x, ys[-1]) for x in xs], (0.0, 1.0))}
+    boundary = np.zeros_like(nodes)
+    facets, normals = {}, {}
+    for name, (line, n) in sides.items():
+        facets[name] = np.array([[line[i], line[i + 1]] for i in range(len(line) - 1)], np.int64)
+        length = np.linalg.norm(nodes[facets[name][:, 1]] - nodes[facets[name][:, 0]], axis=1)
+        normals[name] = length[:, None] * np.asarray(n)[None, :]
+        np.add.at(boundary, facets[name], np.repeat(normals[name][:, None, :] / 2, 2, axis=1))
+    return MeshLayout(nodes, points, np.asarray(lay.volumes, float), spacing, boundary, {}, facets, normals, {})
 
 
 def rectangle_mesh(width: float, height: float, h: float, layers=(), strips=None):
