@@ -1,6 +1,6 @@
 """Mesh the paper's strip footing (§5.2) with gmsh and write ``footing.msh`` beside this file.
 
-    pip install 'otmjax[gmsh]'
+    pip install 'otmjax[mesh]'
     python examples/footing_gmsh.py [--spacing 0.25]
     otmjax run examples/footing.toml --out footing.h5 --plot footing.png
 
