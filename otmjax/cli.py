@@ -284,6 +284,10 @@ def _add_calibrate_parser(sub):
                    "rho_s, Kw: they move the CFL bound; an HDF5 file gives its run's)")
     c.add_argument("--lr", type=float, default=None, help="Adam learning rate in log space (default 0.2)")
     c.add_argument("--tol", type=float, default=None, help="stop once no field changes by more than this")
+    c.add_argument("--method", default="adam", choices=["adam", "levenberg-marquardt", "gauss-newton"],
+                   help="Adam (optax) or least squares (optimistix), which also reports confidence intervals")
+    c.add_argument("--noise", action="append", default=[], metavar="SERIES=SIGMA",
+                   help="the data's noise standard deviation of a series (least squares; default: estimated)")
     c.add_argument("--out", default=None, help="write the fitted values and histories to this JSON file")
 
 
@@ -317,8 +321,9 @@ def _calibrate(args) -> int:
             data, sim_kwargs = _recorded_data(recorded, scene, args)
         weights = dict(_weight(text) for text in args.weight)
         optimizer = default_optimizer() if args.lr is None else optax.adam(args.lr, b1=0.5)
+        noise = dict(_weight(text, "--noise") for text in args.noise)
         result = calibrate(scene, params, data, fit=fit, optimizer=optimizer, steps=args.steps, bounds=bounds,
-                           sim_kwargs=sim_kwargs, tol=args.tol, weights=weights)
+                           sim_kwargs=sim_kwargs, tol=args.tol, weights=weights, method=args.method, noise=noise)
     except (ValueError, TypeError, OSError, KeyError) as err:  # TypeError: an option the builder does not take
         print(f"otmjax: error: {err}", file=sys.stderr)
         return 2
@@ -330,6 +335,9 @@ def _calibrate(args) -> int:
     for name in fit:
         line = f"  {name}: start {float(params.get(name)):.6g}  fitted {float(result.params.get(name)):.6g}"
         print(line + (f"  (recorded with {truth[name]:.6g})" if name in truth else ""))
+    conf = result.confidence
+    if conf is not None:
+        print("  " + conf.report.replace("\n", "\n  "))
     if result.report:
         print(f"stopped early: {result.report}", file=sys.stderr)
     if args.out:
@@ -338,7 +346,12 @@ def _calibrate(args) -> int:
                    "fitted": {name: float(result.params.get(name)) for name in fit},
                    "loss_history": losses.tolist(), "grad_norm_history": result.grad_norm_history.tolist(),
                    "param_history": {name: h.tolist() for name, h in result.param_history.items()},
-                   "report": result.report}
+                   "report": result.report, "method": args.method}
+        if conf is not None:
+            summary["confidence"] = {"level": conf.level, "standard_errors": conf.standard_errors,
+                                     "intervals": conf.intervals, "correlation": conf.correlation.tolist(),
+                                     "eigenvalues": conf.eigenvalues.tolist(), "dof": conf.dof,
+                                     "residual_variance": conf.residual_variance}
         with open(args.out, "w") as f:
             json.dump(summary, f, indent=1)
         print(f"wrote {args.out}")
@@ -361,7 +374,7 @@ def _recorded_data(recorded, scene, args):
     return data, sim_kwargs
 
 
-def _weight(text: str):
+def _weight(text: str, flag: str = "--weight"):
     """``SERIES=W`` as (series, w); series names hold '=' themselves (z=1), so the last one splits."""
     name, sep, value = text.rpartition("=")
     try:
@@ -369,7 +382,7 @@ def _weight(text: str):
             raise ValueError
         return name, float(value)
     except ValueError:
-        raise ValueError(f"--weight {text!r}: expected SERIES=W with W a number, e.g. z=1=2.0") from None
+        raise ValueError(f"{flag} {text!r}: expected SERIES=VALUE with a number, e.g. z=1=2.0") from None
 
 
 def _bound(text: str):

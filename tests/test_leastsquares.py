@@ -1,0 +1,126 @@
+"""Least-squares calibration (issue 20): the linearized confidence against the textbook straight-line fit,
+Levenberg–Marquardt from 10× off on the calibration column, interval coverage over noise realizations,
+the CLI's report, and bad input refused."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from otmjax import cli
+from otmjax.calibrate import _Coordinates, calibrate
+from otmjax.leastsquares import confidence
+from otmjax.params import Params
+
+
+def test_confidence_is_the_textbook_straight_line_fit():
+    """For y = a + b x + ε the slope's standard error is s / √Σ(x − x̄)², s² = RSS / (n − 2), and
+    corr(a, b) = −x̄ / √(mean x²) (Draper & Smith §1): ``confidence`` from r and J of that linear model, in
+    linear coordinates (fields in units of their start: here 1), must give them to round-off."""
+    rng = np.random.default_rng(3)
+    x = np.linspace(0.0, 4.0, 30)
+    y = 1.0 + 0.5 * x + 0.1 * rng.standard_normal(x.size)
+    jac = np.column_stack([np.ones_like(x), x])
+    coef, *_ = np.linalg.lstsq(jac, y, rcond=None)
+    r = jac @ coef - y
+    coords = _Coordinates.build(Params(load=1.0, tau0=1.0), ("load", "tau0"), (), None)  # linear, scale 1
+    conf = confidence(coords, coef, r, jac, noise_given=False)
+    s = np.sqrt(r @ r / (x.size - 2))
+    assert conf.dof == 28 and conf.residual_variance == pytest.approx(s**2, rel=1e-12)
+    assert conf.standard_errors["tau0"] == pytest.approx(s / np.sqrt(np.sum((x - x.mean()) ** 2)), rel=1e-10)
+    assert conf.correlation[0, 1] == pytest.approx(-x.mean() / np.sqrt(np.mean(x**2)), rel=1e-10)
+    lo, hi = conf.intervals["tau0"]
+    assert (hi - lo) / 2 == pytest.approx(1.959964 * conf.standard_errors["tau0"], rel=1e-6)
+    # noise given (σ = 1 in r's units): the covariance is (JᵀJ)⁻¹ itself
+    given = confidence(coords, coef, r, jac, noise_given=True)
+    np.testing.assert_allclose(given.covariance, np.linalg.inv(jac.T @ jac), rtol=1e-12)
+    # a log-space field: the interval is value × exp(± z σ_θ)
+    coords_log = _Coordinates.build(Params(k=2.0), ("k",), None, None)
+    one = confidence(coords_log, np.array([np.log(2.0)]), np.array([0.0, 0.0]), np.array([[1.0], [1.0]]), True)
+    assert one.intervals["k"] == pytest.approx((2.0 * np.exp(-1.959964 / np.sqrt(2)), 2.0 * np.exp(1.959964 / np.sqrt(2))),
+                                               rel=1e-6)
+    assert "worst-determined combination" in one.report
+
+
+@pytest.fixture(scope="module")
+def column():
+    from test_calibrate import DT, SCENE, T_END, TRUE
+
+    from otmjax.sweep import traced_run
+
+    jax.config.update("jax_enable_x64", True)
+    res = jax.jit(lambda k: traced_run(SCENE, TRUE.replace(k=k), t_end=T_END, dt=DT))(TRUE.k)
+    data = {name: (np.asarray(res.times), np.asarray(rec["pw"])) for name, rec in res.probes.items()}
+    return SCENE, TRUE, data
+
+
+@pytest.mark.slow  # 40 s: two compilations (the solve, the Jacobian) of a 150-step run and its tangents
+def test_levenberg_marquardt_recovers_k_from_ten_times_off_in_ten_steps(column):
+    scene, true, data = column
+    result = calibrate(scene, true.replace(k=true.k / 10), data, fit=("k",), steps=10, method="levenberg-marquardt",
+                       bounds={"k": (1e-5, 3e-3)})
+    # the issue's bar: 1 % in ≤ 10 iterations (measured: 0.14 % after 8, 1e-8 after 10; Adam needs 11 steps
+    # to reach 1 % and 20 to stay there, tests/test_calibrate.py)
+    assert float(result.params.k) == pytest.approx(float(true.k), rel=0.01)
+    assert result.info["steps_run"] <= 10 and result.confidence is not None
+    # noiseless data: the estimated noise, so the standard error, vanishes (round-off of the run)
+    assert result.confidence.standard_errors["k"] < 1e-6 * float(true.k)
+
+
+@pytest.mark.slow  # 120 s: 20 fits reusing one compiled solve and Jacobian
+def test_the_95_percent_interval_of_k_covers_the_truth_in_85_to_100_percent_of_noise_realizations(column):
+    """Synthetic data with Gaussian noise σ = 1 % of the load, given to the fit: over 20 realizations the
+    95 % interval of k holds the true k in 85-100 % of them (the issue's bar; the binomial spread of 20
+    draws at 95 % is ±5 %), and the intervals' mean half-width matches the spread of the estimates
+    (within 35 %: the sample standard deviation of 20 draws is itself uncertain by ~16 %)."""
+    scene, true, data = column
+    rng = np.random.default_rng(11)
+    sigma = 0.01 * float(true.load)
+    hits, estimates, widths = 0, [], []
+    for _ in range(20):
+        noisy = {n: (t, v + sigma * rng.standard_normal(v.shape)) for n, (t, v) in data.items()}
+        fit = calibrate(scene, true.replace(k=true.k / 3), noisy, fit=("k",), steps=30, method="levenberg-marquardt",
+                        noise={n: sigma for n in data}, tol=1e-6)
+        lo, hi = fit.confidence.intervals["k"]
+        hits += lo <= float(true.k) <= hi
+        estimates.append(float(fit.params.k))
+        widths.append(fit.confidence.standard_errors["k"])
+    assert 17 <= hits <= 20, hits
+    assert np.mean(widths) == pytest.approx(np.std(estimates, ddof=1), rel=0.35)
+
+
+def test_a_bad_method_or_noise_is_refused():
+    from test_calibrate import SCENE as scene
+    from test_calibrate import TRUE as true
+
+    data = {name: (np.array([0.05, 0.1]), np.array([1.0, 2.0])) for name, _ in scene.probes}  # refused before a run
+    with pytest.raises(ValueError, match="valid methods are"):
+        calibrate(scene, true, data, fit=("k",), method="newton")
+    with pytest.raises(ValueError, match="noise names series"):
+        calibrate(scene, true, data, fit=("k",), method="gauss-newton", noise={"z=9": 1.0})
+    with pytest.raises(ValueError, match="give one for every series"):
+        calibrate(scene, true, data, fit=("k",), method="gauss-newton", noise={"z=1": 1.0})
+    with pytest.raises(ValueError, match="must be a standard deviation > 0"):
+        calibrate(scene, true, data, fit=("k",), method="gauss-newton", noise=dict.fromkeys(data, -1.0))
+
+
+@pytest.mark.slow  # 50 s: the CLI's fit from a CSV with the least-squares report
+def test_the_cli_prints_and_writes_the_intervals(column, tmp_path, capsys):
+    _scene, true, data = column
+    times = data["z=1"][0]
+    lines = ["t," + ",".join(data)] + [",".join([repr(float(t))] + [repr(float(data[n][1][i])) for n in data])
+                                       for i, t in enumerate(times)]
+    (tmp_path / "d.csv").write_text("\n".join(lines) + "\n")
+    out = tmp_path / "fit.json"
+    from test_calibrate import DT, OPTIONS
+
+    sets = [f"--set={k}={v}" for k, v in (("height", OPTIONS["height"]), ("width", OPTIONS["width"]),
+                                           ("spacing", OPTIONS["spacing"]), ("Kw", float(true.Kw)))]
+    code = cli.main(["calibrate", "terzaghi", *sets, "--set=probe_depths=(0.5, 1.0, 2.0)", "--data",
+                     str(tmp_path / "d.csv"), "--fit", "k", "--start", f"k={float(true.k) / 5}", "--method",
+                     "levenberg-marquardt", "--steps", "12", "--dt", repr(DT), "--out", str(out)])
+    text = capsys.readouterr().out
+    assert code in (0, 1) and "95 % interval" in text
+    summary = json.loads(out.read_text())
+    assert summary["method"] == "levenberg-marquardt" and "k" in summary["confidence"]["intervals"]
