@@ -96,6 +96,18 @@ class _Reader:
                                      "{ csv = \"file.csv\" } "
                                      "or { times = [...], values = [...] }")
 
+    def components(self, table, key, spec, dim, example, default_history):
+        """{axis: number, ["history": history]} from a table of components and an optional history."""
+        comps = set("xyz"[:dim])
+        if not isinstance(spec, dict) or not set(spec) & comps:
+            raise self.error(table, key, f"{spec!r}: give {{ {example}, history = \"ramp:T\" }} with one or more "
+                                         f"of {sorted(comps)}")
+        self.known(f"{table}.{key}", spec, comps | {"history"})
+        out = {c: self.number(f"{table}.{key}", c, v) for c, v in spec.items() if c != "history"}
+        if "history" in spec or default_history is not None:
+            out["history"] = self.history(f"{table}.{key}", "history", spec.get("history", default_history))
+        return out
+
     def law(self, table, key, name, dim):
         if name not in LAWS:
             raise self.error(table, key, f"unknown material {name!r}; valid ones are {sorted(LAWS)}")
@@ -242,25 +254,11 @@ def _boundaries(r, table, lay):
                                   "history": r.history(f"{where}.pressure", "history", spec.get("history", "step"))}
             else:
                 pressure[name] = r.number(where, "pressure", spec)
-        if "traction" in conditions:
-            spec = conditions["traction"]
-            comps = set("xyz"[:lay.dim])
-            if not isinstance(spec, dict) or not set(spec) & comps:
-                raise r.error(where, "traction", f"{spec!r}: give {{ x = factor, history = \"ramp:T\" }} (× params.load "
-                              f"[Pa]) with one or more of {sorted(comps)}")
-            r.known(f"{where}.traction", spec, comps | {"history"})
-            traction[name] = {c: r.number(f"{where}.traction", c, v) for c, v in spec.items() if c != "history"}
-            if "history" in spec:
-                traction[name]["history"] = r.history(f"{where}.traction", "history", spec["history"])
-        if "displacement" in conditions:
-            spec = conditions["displacement"]
-            comps = set("xyz"[:lay.dim])
-            if not isinstance(spec, dict) or not set(spec) & comps:
-                raise r.error(where, "displacement", f"{spec!r}: give {{ y = metres, history = \"ramp:T\" }} "
-                              f"with one or more of {sorted(comps)}")
-            r.known(f"{where}.displacement", spec, comps | {"history"})
-            displacement[name] = {c: r.number(f"{where}.displacement", c, v) for c, v in spec.items() if c != "history"}
-            displacement[name]["history"] = r.history(f"{where}.displacement", "history", spec.get("history", "ramp:1"))
+        if "traction" in conditions:  # × params.load [Pa]; the scene's history unless it has its own
+            traction[name] = r.components(where, "traction", conditions["traction"], lay.dim, "x = factor", None)
+        if "displacement" in conditions:  # [m]
+            displacement[name] = r.components(where, "displacement", conditions["displacement"], lay.dim,
+                                              "y = metres", "ramp:1")
             for c in displacement[name]:
                 if c in conditions.get("fixed", ""):
                     raise r.error(where, "displacement", f"{c} is both fixed and prescribed on {name!r}: one "
