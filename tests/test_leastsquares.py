@@ -124,3 +124,31 @@ def test_the_cli_prints_and_writes_the_intervals(column, tmp_path, capsys):
     assert code in (0, 1) and "95 % interval" in text
     summary = json.loads(out.read_text())
     assert summary["method"] == "levenberg-marquardt" and "k" in summary["confidence"]["intervals"]
+
+
+@pytest.mark.slow  # 110 s: 32 LM steps through 3,484-step runs and their three tangents
+def test_levenberg_marquardt_recovers_three_layers_k_and_names_the_worst_determined():
+    """Three 1 m layers (k 1e-4 / 3e-4 / 1e-3 m/s top down) on a drained-top column, pw at six depths and
+    the settlement of a run at the true values; each k from 3× off (two in the wrong direction). Each to
+    1 % (measured: 1e-12 after 32 steps; after 15 the bottom layer's k was still 69 % off), and the
+    identifiability report names the bottom layer as the worst determined (it drains through the two
+    above: JᵀJ eigenvalue ratio 2.4e4, its eigenvector 1.00·log k@c)."""
+    import otmjax
+    from otmjax import scenes
+
+    jax.config.update("jax_enable_x64", True)
+    depths = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+    scene, params = scenes.get("terzaghi", height=3.0, layers=(("a", 1.0), ("b", 1.0), ("c", 1.0)),
+                               probe_depths=(0.0,) + depths, width=0.5, spacing=0.25)
+    true = params.replace(**{"k@a": 1e-4, "k@b": 3e-4, "k@c": 1e-3})
+    res = otmjax.simulate(scene, true, t_end=1.5, stabilization="none")
+    t = np.linspace(0.05, 1.5, 30)
+    data = {f"z={z:g}": (t, np.interp(t, res.times, res.probes[f"z={z:g}"]["pw"])) for z in depths}
+    data["z=0:settlement"] = (t, np.interp(t, res.times, -res.probes["z=0"]["u"][:, 1]))
+    start = true.replace(**{"k@a": 3e-4, "k@b": 1e-4, "k@c": 3e-4})
+    fit = calibrate(scene, start, data, fit=("k@a", "k@b", "k@c"), steps=40, method="levenberg-marquardt",
+                    sim_kwargs={"stabilization": "none"})
+    for name in ("k@a", "k@b", "k@c"):
+        assert float(fit.params.get(name)) == pytest.approx(float(true.get(name)), rel=0.01), name
+    worst = np.abs(fit.confidence.eigenvectors[:, 0])
+    assert int(np.argmax(worst)) == 2 and worst[2] > 0.9
