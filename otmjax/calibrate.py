@@ -59,6 +59,55 @@ class CalibrationResult(eqx.Module):
     info: dict = eqx.field(static=True)
     confidence: object = None  # leastsquares.Confidence (least-squares methods)
 
+    def summary(self, start=None) -> dict:
+        """The fit as plain JSON-able values (what ``otmjax calibrate --out fit.json`` writes)."""
+        out = {"fit": list(self.fit), "fitted": {name: float(self.params.get(name)) for name in self.fit},
+               "loss_history": np.asarray(self.loss_history).tolist(),
+               "grad_norm_history": np.asarray(self.grad_norm_history).tolist(),
+               "param_history": {name: np.asarray(h).tolist() for name, h in self.param_history.items()},
+               "report": self.report, "method": self.info.get("method", "adam")}
+        if start is not None:
+            out["start"] = {name: float(start.get(name)) for name in self.fit}
+        conf = self.confidence
+        if conf is not None:
+            out["confidence"] = {"level": conf.level, "standard_errors": dict(conf.standard_errors),
+                                 "intervals": dict(conf.intervals), "correlation": conf.correlation.tolist(),
+                                 "eigenvalues": conf.eigenvalues.tolist(), "dof": conf.dof,
+                                 "residual_variance": conf.residual_variance}
+        return out
+
+    def write_h5(self, path, *, start=None, overwrite: bool = False) -> None:
+        """Write the fit to an HDF5 file (whole or not at all): attributes fit, method, report; /fitted and
+        /start/<name>; /loss_history, /param_history/<name>; /predicted/<series>; and with ``confidence``
+        /confidence/{covariance, correlation, eigenvalues, eigenvectors} (θ coordinates, the fitted fields
+        in the ``fit`` order), /confidence/standard_errors/<name>, /confidence/intervals/<name> (low, high),
+        attributes level, dof, residual_variance, report."""
+        import h5py
+
+        from .io import atomic_path
+
+        with atomic_path(path, overwrite=overwrite) as tmp, h5py.File(tmp, "w") as f:
+            f.attrs.update({"kind": "otmjax-calibration", "fit": list(self.fit), "report": self.report or "",
+                            "method": self.info.get("method", "adam")})
+            for name in self.fit:
+                f[f"fitted/{name}"] = float(self.params.get(name))
+                if start is not None:
+                    f[f"start/{name}"] = float(start.get(name))
+                f[f"param_history/{name}"] = np.asarray(self.param_history[name])
+            f["loss_history"] = np.asarray(self.loss_history)
+            for series_name, values in self.predicted.items():
+                f[f"predicted/{series_name}"] = np.asarray(values)
+            conf = self.confidence
+            if conf is not None:
+                g = f.create_group("confidence")
+                g.attrs.update({"level": conf.level, "dof": conf.dof, "residual_variance": conf.residual_variance,
+                                "report": conf.report})
+                for key in ("covariance", "correlation", "eigenvalues", "eigenvectors"):
+                    g[key] = np.asarray(getattr(conf, key))
+                for name in self.fit:
+                    g[f"standard_errors/{name}"] = float(conf.standard_errors[name])
+                    g[f"intervals/{name}"] = np.asarray(conf.intervals[name], float)
+
 
 def default_optimizer() -> optax.GradientTransformation:
     """Adam, lr 0.2 in log space (a 10× error is 12 steps away), b1 = 0.5: measured on a column fit of k

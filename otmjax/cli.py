@@ -288,7 +288,8 @@ def _add_calibrate_parser(sub):
                    help="Adam (optax) or least squares (optimistix), which also reports confidence intervals")
     c.add_argument("--noise", action="append", default=[], metavar="SERIES=SIGMA",
                    help="the data's noise standard deviation of a series (least squares; default: estimated)")
-    c.add_argument("--out", default=None, help="write the fitted values and histories to this JSON file")
+    c.add_argument("--out", default=None, help="write the fitted values, histories (and confidence) to this JSON "
+                   "file, or HDF5 when it ends in .h5")
 
 
 def _calibrate(args) -> int:
@@ -340,18 +341,11 @@ def _calibrate(args) -> int:
         print("  " + conf.report.replace("\n", "\n  "))
     if result.report:
         print(f"stopped early: {result.report}", file=sys.stderr)
-    if args.out:
-        summary = {"scene": scene.name, "data": str(args.data), "fit": list(fit),
-                   "start": {name: float(params.get(name)) for name in fit},
-                   "fitted": {name: float(result.params.get(name)) for name in fit},
-                   "loss_history": losses.tolist(), "grad_norm_history": result.grad_norm_history.tolist(),
-                   "param_history": {name: h.tolist() for name, h in result.param_history.items()},
-                   "report": result.report, "method": args.method}
-        if conf is not None:
-            summary["confidence"] = {"level": conf.level, "standard_errors": conf.standard_errors,
-                                     "intervals": conf.intervals, "correlation": conf.correlation.tolist(),
-                                     "eigenvalues": conf.eigenvalues.tolist(), "dof": conf.dof,
-                                     "residual_variance": conf.residual_variance}
+    if args.out and str(args.out).lower().endswith((".h5", ".hdf5")):
+        result.write_h5(args.out, start=params)
+        print(f"wrote {args.out}")
+    elif args.out:
+        summary = {"scene": scene.name, "data": str(args.data), **result.summary(params)}
         with open(args.out, "w") as f:
             json.dump(summary, f, indent=1)
         print(f"wrote {args.out}")

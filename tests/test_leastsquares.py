@@ -152,3 +152,29 @@ def test_levenberg_marquardt_recovers_three_layers_k_and_names_the_worst_determi
         assert float(fit.params.get(name)) == pytest.approx(float(true.get(name)), rel=0.01), name
     worst = np.abs(fit.confidence.eigenvectors[:, 0])
     assert int(np.argmax(worst)) == 2 and worst[2] > 0.9
+
+
+def test_a_fit_with_its_confidence_is_written_to_hdf5_and_json(tmp_path):
+    import h5py
+
+    from otmjax.calibrate import CalibrationResult
+
+    coords = _Coordinates.build(Params(k=2e-4, tau0=0.5), ("k", "tau0"), None, None)
+    theta = np.log([2e-4, 0.5])
+    jac = np.array([[1.0, 0.2], [0.3, 1.0], [0.5, 0.5]])
+    conf = confidence(coords, theta, np.array([0.01, -0.02, 0.01]), jac, noise_given=False)
+    fitted = Params(k=2e-4, tau0=0.5)
+    result = CalibrationResult(fitted, np.array([1.0, 1e-3]), np.array([0.1]), {"k": np.array([1e-3, 2e-4]),
+                               "tau0": np.array([0.25, 0.5])}, {"z=1": np.array([1.0, 2.0])}, {}, ("k", "tau0"), None,
+                               {"method": "levenberg-marquardt"}, conf)
+    result.write_h5(tmp_path / "fit.h5", start=Params(k=1e-3, tau0=0.25))
+    with h5py.File(tmp_path / "fit.h5") as f:
+        assert f.attrs["method"] == "levenberg-marquardt" and list(f.attrs["fit"]) == ["k", "tau0"]
+        assert f["fitted/k"][()] == 2e-4 and f["start/tau0"][()] == 0.25
+        np.testing.assert_array_equal(f["confidence/covariance"][()], conf.covariance)
+        np.testing.assert_allclose(f["confidence/intervals/k"][()], conf.intervals["k"], rtol=1e-15)
+        assert f["confidence"].attrs["dof"] == 1 and "worst-determined" in f["confidence"].attrs["report"]
+    text = json.dumps(result.summary(Params(k=1e-3, tau0=0.25)))  # plain values only
+    back = json.loads(text)
+    assert back["confidence"]["standard_errors"]["k"] == pytest.approx(conf.standard_errors["k"], rel=1e-15)
+    assert back["start"] == {"k": 1e-3, "tau0": 0.25}
