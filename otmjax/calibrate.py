@@ -143,6 +143,7 @@ def calibrate(
     method: str = "adam",
     noise: Mapping | None = None,
     level: float = 0.95,
+    robust: str | None = None,
 ) -> CalibrationResult:
     """Fit the fields ``fit`` of ``params`` so that ``scene``'s probe histories match ``data``.
 
@@ -178,14 +179,17 @@ def calibrate(
             residuals are scaled by it and the covariance is (JᵀJ)⁻¹; without it the noise is estimated
             from the residuals (s² (JᵀJ)⁻¹, series scaled as in ``probe_loss``).
         level: the confidence level of ``confidence.intervals``.
+        robust: "huber" (least squares, with ``noise``): the Huber loss, quadratic within 1.345 σ and
+            linear beyond, so outliers pull the fit less (the covariance then is the Gauss-Newton one
+            of the robust residuals).
     Returns:
         ``CalibrationResult``.
     """
     fit = (fit,) if isinstance(fit, str) else tuple(fit)
     _check_fit(fit, scene)
     observed, t_data = _check_data(scene, data)
-    if method != "adam" or noise:
-        leastsquares.check(method, noise, tuple(observed))
+    if method != "adam" or noise or robust:
+        leastsquares.check(method, noise, tuple(observed), robust)
     unknown = sorted(set(weights or {}) - set(observed))
     if unknown:
         raise ValueError(f"weights name series {unknown} that are not in data (its series: {sorted(observed)})")
@@ -202,7 +206,7 @@ def calibrate(
     kwargs["dt"] = time_step(scene, [params, coords.upper_params(params)], kwargs)  # concrete, before the jit
     if method != "adam":
         return leastsquares.fit(scene, params, coords, observed, t_data, kwargs, weights=weights, noise=noise,
-                                method=method, steps=steps, tol=tol, level=level)
+                                method=method, steps=steps, tol=tol, level=level, robust=robust)
     loss = loss or (lambda predicted, observed: probe_loss(predicted, observed, weights))
 
     def objective(theta):

@@ -99,7 +99,17 @@ def _key(*parts) -> str:
 _PROGRAMS: dict = {}  # compiled solve and Jacobian programs, by problem: repeated fits (noise studies) reuse them
 
 
-def programs(scene, params, coords, names, t_data, sigma, kwargs, method, rtol, atol, steps):
+HUBER = 1.345  # the Huber threshold in noise standard deviations (95 % efficiency for Gaussian noise)
+
+
+def huber(r, c: float = HUBER):
+    """Residuals whose squares sum to the Huber loss 2ρ(r): r where |r| ≤ c, sign(r) √(2c|r| − c²) beyond
+    (continuous with its derivative at ±c), so a least-squares solver minimizes the robust loss."""
+    a = jnp.abs(r)
+    return jnp.where(a <= c, r, jnp.sign(r) * jnp.sqrt(jnp.maximum(2 * c * a - c * c, 0.0)))
+
+
+def programs(scene, params, coords, names, t_data, sigma, kwargs, method, rtol, atol, steps, robust=None):
     """(solve(θ0, observed) -> (θ, steps, converged), residuals_and_jacobian(θ, observed) -> (r, J, predicted,
     status)), jitted once per problem (``params`` the values of the fields not fitted, static for the run:
     γ sizes the neighbour table): the start and the data values are arguments."""
@@ -109,7 +119,7 @@ def programs(scene, params, coords, names, t_data, sigma, kwargs, method, rtol, 
 
     key = _key(fingerprint(scene), scene.t_end, sorted(params.as_dict().items()), coords.names, coords.log, coords.scale, np.asarray(coords.low),
                np.asarray(coords.high), names, *(np.asarray(t_data[n]) for n in names), tuple(sigma[n] for n in names),
-               sorted(kwargs.items()), method, rtol, atol, steps)
+               sorted(kwargs.items()), method, rtol, atol, steps, robust)
     if key in _PROGRAMS:
         return _PROGRAMS[key]
 
@@ -117,7 +127,7 @@ def programs(scene, params, coords, names, t_data, sigma, kwargs, method, rtol, 
         res = traced_run(scene, coords.params(params, coords.project(theta)), **kwargs)
         predicted = {n: interpolate_history(res.times, series(res, n), t_data[n]) for n in names}
         r = jnp.concatenate([(predicted[n] - observed[n]) / sigma[n] for n in names])
-        return r, (predicted, res.final.status)
+        return (huber(r) if robust == "huber" else r), (predicted, res.final.status)
 
     @jax.jit
     def solve(theta0, observed):
@@ -139,11 +149,19 @@ def programs(scene, params, coords, names, t_data, sigma, kwargs, method, rtol, 
     return _PROGRAMS[key]
 
 
-def check(method, noise, names) -> None:
-    """The method and the noise levels, before any compute."""
-    if method not in METHODS:
+def check(method, noise, names, robust=None) -> None:
+    """The method, the noise levels and the robust loss, before any compute."""
+    if method != "adam" and method not in METHODS:
         raise ValueError(f"method = {method!r}: valid methods are ['adam', {', '.join(map(repr, METHODS))}]")
+    if method == "adam" and (noise or robust):
+        raise ValueError("noise and robust apply to the least-squares methods (method='levenberg-marquardt' or "
+                         "'gauss-newton'); Adam minimizes `loss`")
+    if robust not in (None, "huber"):
+        raise ValueError(f"robust = {robust!r}: None (least squares) or 'huber'")
     noise = dict(noise or {})
+    if robust and not noise:
+        raise ValueError("robust='huber' needs the noise levels (noise={series: σ}): its threshold is "
+                         f"{HUBER} σ")
     unknown = sorted(set(noise) - set(names))
     if unknown:
         raise ValueError(f"noise names series {unknown} that are not in data (its series: {sorted(names)})")
@@ -154,7 +172,7 @@ def check(method, noise, names) -> None:
             raise ValueError(f"noise[{n!r}] = {v!r} must be a standard deviation > 0 in the series' units")
 
 
-def fit(scene, params, coords, observed, t_data, kwargs, *, weights, noise, method, steps, tol, level):
+def fit(scene, params, coords, observed, t_data, kwargs, *, weights, noise, method, steps, tol, level, robust=None):
     """``calibrate``'s least-squares path: (CalibrationResult fields) with ``confidence`` at the optimum."""
     import time
 
@@ -162,7 +180,7 @@ def fit(scene, params, coords, observed, t_data, kwargs, *, weights, noise, meth
 
     names = tuple(observed)
     noise = dict(noise or {})
-    check(method, noise, names)
+    check(method, noise, names, robust)
     w = dict(weights or {})
     sigma = {}
     for n in names:
@@ -170,7 +188,7 @@ def fit(scene, params, coords, observed, t_data, kwargs, *, weights, noise, meth
         base = float(noise[n]) if noise else max(float(np.max(np.abs(obs))), 1e-300) * math.sqrt(obs.size)
         sigma[n] = base / math.sqrt(w.get(n, 1.0))
     tol = 1e-8 if tol is None else tol
-    solve, res_jac = programs(scene, params, coords, names, t_data, sigma, kwargs, method, tol, tol, steps)
+    solve, res_jac = programs(scene, params, coords, names, t_data, sigma, kwargs, method, tol, tol, steps, robust)
     start = time.perf_counter()
     theta0 = coords.project(coords.start)
     r0, _, predicted0, _ = res_jac(theta0, observed)
@@ -190,7 +208,7 @@ def fit(scene, params, coords, observed, t_data, kwargs, *, weights, noise, meth
                for j, name in enumerate(coords.names)}
     norms = np.array([float(jnp.linalg.norm(jac.T @ r)) * 2.0])
     info = {"t_end": kwargs["t_end"], "dt": kwargs["dt"], "steps_run": int(n_steps), "best_step": 1,
-            "wall_time_s": wall, "log_space": coords.log_names, "method": method}
+            "wall_time_s": wall, "log_space": coords.log_names, "method": method, "robust": robust}
     as_np = lambda d: {k: np.asarray(v) for k, v in d.items()}
     return CalibrationResult(coords.params(params, theta), np.array([loss(r0), loss(r)]), norms, history,
                              as_np(predicted), as_np(predicted0), coords.names, report, info, conf)
