@@ -91,11 +91,16 @@ def test_the_95_percent_interval_of_k_covers_the_truth_in_85_to_100_percent_of_n
     assert np.mean(widths) == pytest.approx(np.std(estimates, ddof=1), rel=0.35)
 
 
-def test_a_bad_method_or_noise_is_refused():
-    from test_calibrate import SCENE as scene
-    from test_calibrate import TRUE as true
+def _small_column():
+    """A column and data that name its probes: enough for input checks, which refuse before any compute."""
+    from otmjax import scenes
 
-    data = {name: (np.array([0.05, 0.1]), np.array([1.0, 2.0])) for name, _ in scene.probes}  # refused before a run
+    scene, true = scenes.get("terzaghi", height=1.0, spacing=0.5, probe_depths=(0.5, 1.0))
+    return scene, true, {name: (np.array([0.05, 0.1]), np.array([1.0, 2.0])) for name, _ in scene.probes}
+
+
+def test_a_bad_method_or_noise_is_refused():
+    scene, true, data = _small_column()
     with pytest.raises(ValueError, match="valid methods are"):
         calibrate(scene, true, data, fit=("k",), method="newton")
     with pytest.raises(ValueError, match="noise names series"):
@@ -189,9 +194,7 @@ def test_the_huber_residuals_square_to_the_huber_loss():
     np.testing.assert_allclose(np.asarray(huber(r)) ** 2, 2 * rho, rtol=1e-14, atol=1e-15)
     slope = jax.vmap(jax.grad(lambda x: huber(x)))(jnp.array([HUBER - 1e-7, HUBER + 1e-7]))
     np.testing.assert_allclose(slope, 1.0, atol=1e-6)  # C¹ at the threshold
-    from test_calibrate import SCENE, TRUE
-
-    data = {name: (np.array([0.05, 0.1]), np.array([1.0, 2.0])) for name, _ in SCENE.probes}
+    SCENE, TRUE, data = _small_column()
     with pytest.raises(ValueError, match="needs the noise levels"):
         calibrate(SCENE, TRUE, data, fit=("k",), method="levenberg-marquardt", robust="huber")
     with pytest.raises(ValueError, match="apply to the least-squares methods"):
