@@ -148,6 +148,7 @@ def test_interfaces_orphans_and_unsupported_cells_are_said():
         mesh_layout(quads)
 
 
+@pytest.mark.slow  # 27 s cold (the 3-D step's compilation); the tetrahedral layout's integrals stay by default
 def test_a_3d_block_consolidates_as_terzaghi_in_its_centre():
     """A 1 x 1 x 2 m block of 768 tetrahedra (h = 0.25 m), rollers on the sides, fixed base, drained top under
     a pressure ramped over 0.1 s: pw on the vertical centre line against 1-D Terzaghi at T_v = 0.31.
