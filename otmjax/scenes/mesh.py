@@ -235,8 +235,9 @@ def from_mesh(mesh, *, name: str = "mesh", fixed=None, drained=(), pressure=None
     lay = mesh if isinstance(mesh, MeshLayout) else mesh_layout(mesh)
     d = lay.dim
     fixed_mask = np.zeros_like(lay.nodes, bool)
-    for boundary, components in (fixed or {}).items():
-        fixed_mask[np.ix_(lay.nodes_on(boundary), _axes(f"fixed[{boundary!r}]", components, d))] = True
+    fixed_axes = {b: _axes(f"fixed[{b!r}]", components, d) for b, components in (fixed or {}).items()}
+    for boundary, axes in fixed_axes.items():
+        fixed_mask[np.ix_(lay.nodes_on(boundary), axes)] = True
     drained_mask = np.zeros(len(lay.nodes), bool)
     for boundary in ((drained,) if isinstance(drained, str) else drained):
         drained_mask |= lay.nodes_on(boundary)
@@ -278,8 +279,8 @@ def from_mesh(mesh, *, name: str = "mesh", fixed=None, drained=(), pressure=None
     supports = ()
     if reactions:
         held = {}  # the components each boundary's own conditions constrain
-        for boundary, components in (fixed or {}).items():
-            held.setdefault(boundary, set()).update(_axes(f"fixed[{boundary!r}]", components, d))
+        for boundary, axes in fixed_axes.items():
+            held.setdefault(boundary, set()).update(axes)
         for motion in motions:
             held.setdefault(motion.name, set()).update(motion.components())
         supports = tuple((b, np.flatnonzero(lay.nodes_on(b)), tuple(sorted(c))) for b, c in held.items())
