@@ -2,12 +2,12 @@
 
     python -m benchmarks.primitives
 
-On the no-remap scaling block at 6,400 points (its own table, N and ∇N), each operator of ``otmjax.upw``
+On the no-remap scaling block at 6,400 points (its own table, N and ∇N), each operator of ``otmjax.kernels`` / ``otmjax.stencil``
 that the leapfrog step calls is timed alone, in a loop whose carry feeds the input (so XLA cannot hoist
 it), median of 5 runs after a warm-up. A no-remap leapfrog step needs at least: one pass over the table for
 v_{k+1/2}'s value and gradient (the transport is dt times them, div v their trace), ∇pw and the
 divergences of ü and the projection's field; pw at the points; and two sums into nodes, read by node
-(``upw.node_sums``: the pressure rate; the forces with the mass and storage). Their sum is what the step
+(``kernels.node_sums``: the pressure rate; the forces with the mass and storage). Their sum is what the step
 pays before its pointwise work (stress, porosity, the integrator). The scatter-adds that a re-mapping
 scene uses for the same sums are timed too (count 0 in the no-remap sum), and the separate passes and
 sums the step used before (count 0). JSON in benchmarks/results/primitives.json.
@@ -15,17 +15,12 @@ sums the step used before (count 0). JSON in benchmarks/results/primitives.json.
 
 from __future__ import annotations
 
-import json
-import os
-from pathlib import Path
-
 import jax
 import jax.numpy as jnp
 
-from benchmarks._timing import timed
+from benchmarks.harness import load_average, parser, timed, write_results
 from benchmarks.scaling import block
 
-OUT = Path(__file__).parent / "results"
 LOOP = 100
 
 
@@ -34,12 +29,14 @@ def _total(out):
     return sum(jnp.sum(x) for x in jax.tree_util.tree_leaves(out))
 
 
-def main():
+def main(argv=None):
+    parser(__doc__).parse_args(argv)
     jax.config.update("jax_enable_x64", True)
-    from otmjax import stabilization, upw
+    from otmjax import kernels, stabilization
+    from otmjax.stencil import Stencil
     from otmjax.step import build_model, initial_state
 
-    load_before = os.getloadavg()[0]
+    load_before = load_average()[0]
     scene, params = block(80, remap_every=0)
     model = build_model(scene, params, stabilization.get("adaptive"))
     s = initial_state(model, params)
@@ -49,35 +46,36 @@ def main():
     # (name, count in one no-remap leapfrog step, operator of a nodal array c and the point data)
     ops = {
         "gather: one pass for v (value and gradient), ∇pw and two divergences": (
-            1, lambda c, N, dN, nbr, V, S, T: _total(upw.point_sums(
+            1, lambda c, N, dN, nbr, V, S, T: _total(kernels.point_sums(
                 N, dN, nbr, values_and_gradients=(c,), gradients=(c[:, 0],), divergences=(2.0 * c, c + 1.0)))),
         "gather: interpolation of a nodal scalar (pw at points)": (
-            1, lambda c, N, dN, nbr, V, S, T: upw.interpolate(N, nbr, c[:, 0])),
+            1, lambda c, N, dN, nbr, V, S, T: Stencil(nbr, None, N, dN, nn).interpolate(c[:, 0])),
         "sum read by node: forces with mass and storage (σ' rows, pw, ρV, Vn/Kw: 7 columns)": (
-            1, lambda c, N, dN, nbr, V, S, T: _total(upw.node_sums(
+            1, lambda c, N, dN, nbr, V, S, T: _total(kernels.node_sums(
                 T, values=(V * c[:P, 0], V * c[:P, 1]), divergences=(S[:, 0] * c[:P], S[:, 1] * c[:P]),
                 gradients=(V * c[:P, 0],)))),
         "sum read by node: pressure rate, source and flux (3 columns)": (
-            1, lambda c, N, dN, nbr, V, S, T: _total(upw.node_sums(T, values=(V * c[:P, 0],),
+            1, lambda c, N, dN, nbr, V, S, T: _total(kernels.node_sums(T, values=(V * c[:P, 0],),
                                                                     divergences=(V[:, None] * c[:P],)))),
         "sum read by node: mass and storage alone (2 columns)": (
-            0, lambda c, N, dN, nbr, V, S, T: _total(upw.node_sums(T, values=(V * c[:P, 0], V * c[:P, 1])))),
+            0, lambda c, N, dN, nbr, V, S, T: _total(kernels.node_sums(T, values=(V * c[:P, 0], V * c[:P, 1])))),
         "sum read by node: forces alone, σ' rows and pw (5 columns)": (
-            0, lambda c, N, dN, nbr, V, S, T: _total(upw.node_sums(
+            0, lambda c, N, dN, nbr, V, S, T: _total(kernels.node_sums(
                 T, divergences=(S[:, 0] * c[:P], S[:, 1] * c[:P]), gradients=(V * c[:P, 0],)))),
         "gather: one pass for Δu (value and gradient), ∇pw and three divergences (session 5)": (
-            0, lambda c, N, dN, nbr, V, S, T: _total(upw.point_sums(
+            0, lambda c, N, dN, nbr, V, S, T: _total(kernels.point_sums(
                 N, dN, nbr, values_and_gradients=(c,), gradients=(c[:, 0],), divergences=(c, 2.0 * c, c + 1.0)))),
         "scatter: weak source and flux, 1 component (pressure rate)": (
-            0, lambda c, N, dN, nbr, V, S, T: upw.weak_source_and_flux(N, dN, nbr, V, c[:P, 0], c[:P], nn)),
+            0, lambda c, N, dN, nbr, V, S, T: Stencil(nbr, None, N, dN, nn).weak_form(V * c[:P, 0], V[:, None] * c[:P])),
         "scatter: lumped matrices, 2 components (mass, storage)": (
-            0, lambda c, N, dN, nbr, V, S, T: upw.scatter(N[..., None] * c[:P, None, :], nbr, nn)),
+            0, lambda c, N, dN, nbr, V, S, T: kernels.scatter(N[..., None] * c[:P, None, :], nbr, nn)),
         "scatter: nodal force, 4 components": (
-            0, lambda c, N, dN, nbr, V, S, T: upw.nodal_force(dN, nbr, V, jnp.concatenate([S, S], 1) * c[:P, :1, None], nn)),
+            0, lambda c, N, dN, nbr, V, S, T: Stencil(nbr, None, N, dN, nn).node_sums(
+                divergences=(V[:, None, None] * jnp.concatenate([S, S], 1) * c[:P, :1, None],))[0]),
         "gather: value and gradient of a nodal vector (Δu) alone": (
-            0, lambda c, N, dN, nbr, V, S, T: upw.value_and_gradient(N, dN, nbr, c)[1]),
+            0, lambda c, N, dN, nbr, V, S, T: Stencil(nbr, None, N, dN, nn).at_points(values_and_gradients=(c,))[0][0][1]),
         "gather: ∇pw and three divergences alone": (
-            0, lambda c, N, dN, nbr, V, S, T: _total(upw.point_sums(
+            0, lambda c, N, dN, nbr, V, S, T: _total(kernels.point_sums(
                 None, dN, nbr, gradients=(c[:, 0],), divergences=(c, 2.0 * c, c + 1.0)))),
     }
     data = (s.N, s.dN, s.nbr, s.volume, jnp.ones((P, 2, 2)), table)
@@ -97,10 +95,8 @@ def main():
         rows.append({"op": name, "per_step": count, "us_per_point": us})
         print(f"{us:.3f} us/point  x{count}  {name}", flush=True)
     print(f"sum over one no-remap step: {total:.3f} us per point-step (P = {P}, K = {K})")
-    OUT.mkdir(exist_ok=True)
-    (OUT / "primitives.json").write_text(json.dumps({
-        "machine": f"{os.cpu_count()} cores, CPU", "dtype": "float64", "points": P, "K": K,
-        "load_average_before": load_before, "rows": rows, "sum_us_per_point_step": total}, indent=1))
+    write_results("primitives", {"dtype": "float64", "points": P, "K": K, "load_average_before": load_before,
+                                 "rows": rows, "sum_us_per_point_step": total})
 
 
 if __name__ == "__main__":

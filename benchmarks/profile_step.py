@@ -15,22 +15,18 @@ both cores. JSON in benchmarks/results/profile_{mode}.json.
 
 from __future__ import annotations
 
-import argparse
 import collections
 import glob
 import gzip
 import json
 import re
 import tempfile
-import time
-from pathlib import Path
 
 import jax
-import numpy as np
 
+from benchmarks.harness import parser, wall, write_results
 from benchmarks.scaling import block
 
-OUT = Path(__file__).parent / "results"
 SCOPES = ("search", "lme", "consistency", "remap", "transport", "lumped", "stress", "acceleration",
           "pressure_rate")
 
@@ -49,37 +45,29 @@ def _kernel_times(trace_dir, steps):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser()
+    ap = parser(__doc__)
     ap.add_argument("--mode", default="remap", choices=("remap", "no_remap"))
     ap.add_argument("--side", type=int, default=80)
     ap.add_argument("--steps", type=int, default=50)
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
-    from otmjax import integrators, stabilization
-    from otmjax.adjoint import _jit_chunk
-    from otmjax.step import build_model, initial_state
+    from otmjax import make_step
 
     opts = {"remap": {"remap_every": 1, "neighbor_every": 10}, "no_remap": {"remap_every": 0}}[args.mode]
     scene, params = block(args.side, **opts)
-    model = build_model(scene, params, stabilization.get("adaptive"))
-    state = initial_state(model, params)
-    integ = integrators.get("leapfrog")
+    init, step = make_step(scene, params, integrator="leapfrog", stabilization="adaptive")
+    state = init()
 
     def run(s):
-        return _jit_chunk(integ, model, params, s, 1e-5, args.steps)
+        return step.run(s, 1e-5, args.steps)
 
-    jax.block_until_ready(run(state))
-    walls = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        jax.block_until_ready(run(state))
-        walls.append(time.perf_counter() - t0)
-    wall_us = float(np.median(walls)) / args.steps * 1e6
+    jax.block_until_ready(run(state))  # compile and warm up
+    wall_us = wall(run, state, repeats=5) / args.steps * 1e6
     with tempfile.TemporaryDirectory() as trace_dir:
         with jax.profiler.trace(trace_dir, create_perfetto_trace=True):
             jax.block_until_ready(run(state))
         kernels = _kernel_times(trace_dir, args.steps)
-    compiled = _jit_chunk.lower(integ, model, params, state, 1e-5, args.steps).compile()
+    compiled = jax.jit(run).lower(state).compile()
     hlo = compiled.compiled.as_text() if hasattr(compiled, "compiled") else str(compiled)
     lines = {}
     for line in hlo.splitlines():
@@ -105,10 +93,9 @@ def main(argv=None):
         print(f"  {scope:14s} {us / p:.3f} µs/point  " + ", ".join(f"{n} ({o}) {u:.0f} µs" for u, n, o in biggest))
         rows.append({"scope": scope, "us_per_point": us / p, "us_per_step": us,
                      "kernels": [{"name": n, "op": o, "us_per_step": u} for u, n, o in biggest]})
-    OUT.mkdir(exist_ok=True)
-    (OUT / f"profile_{args.mode}.json").write_text(json.dumps({
+    write_results(f"profile_{args.mode}", {
         "mode": args.mode, "points": p, "K": int(state.nbr.shape[1]), "wall_us_per_point_step": wall_us / p,
-        "cpu_us_per_point_step": sum(by_scope.values()) / p, "scopes": rows}, indent=1))
+        "cpu_us_per_point_step": sum(by_scope.values()) / p, "scopes": rows})
 
 
 if __name__ == "__main__":

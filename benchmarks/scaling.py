@@ -11,18 +11,10 @@ Median of 5 runs after a warm-up; compile time reported apart. JSON + PNG in ben
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
-import time
-from pathlib import Path
-
 import jax
 import numpy as np
 
-from benchmarks._timing import timed
-
-OUT = Path(__file__).parent / "results"
+from benchmarks.harness import RESULTS, load_average, parser, stopwatch, timed, write_results
 
 
 def block(n_side, **opts):
@@ -41,10 +33,11 @@ def _median_time(fn, *args):
 def measure(n_side, steps):
     import jax.numpy as jnp
 
-    from otmjax import integrators, stabilization
-    from otmjax.adjoint import _jit_chunk
+    from otmjax import make_step
+    from otmjax.kinematics import beta_of, effective_stress
     from otmjax.lme import lme_shape_functions
-    from otmjax.step import acceleration, beta_of, build_model, effective_stress, initial_state, pressure_rate
+    from otmjax.mass_balance import pressure_rate
+    from otmjax.momentum import accelerate
 
     row = {}
     # remap_every given explicitly: the column builder's default (every 20 steps) is a column's choice
@@ -52,14 +45,13 @@ def measure(n_side, steps):
                         ("remap_search_every_step", {"remap_every": 1, "neighbor_every": 1}),
                         ("no_remap", {"remap_every": 0})):
         scene, params = block(n_side, **opts)
-        model = build_model(scene, params, stabilization.get("adaptive"))
-        state = initial_state(model, params)
-        integ = integrators.get("leapfrog")
+        init, step = make_step(scene, params, integrator="leapfrog", stabilization="adaptive")
+        model, state = step.model, init()
         dt = 1e-5
-        t0 = time.perf_counter()
-        jax.block_until_ready(_jit_chunk(integ, model, params, state, dt, steps))
-        compile_s = time.perf_counter() - t0
-        wall = _median_time(lambda s, i=integ, m=model, p=params, h=dt: _jit_chunk(i, m, p, s, h, steps), state)
+        clock = stopwatch()  # the first call: compile + one run
+        jax.block_until_ready(step.run(state, dt, steps))
+        compile_s = clock()
+        wall = _median_time(lambda s, run=step.run, h=dt: run(s, h, steps), state)
         row[label] = wall / (steps * scene.n_points) * 1e6
         row[f"{label}_compile_s"] = compile_s - wall
         # neighbour slots: re-searching scenes keep the column's 10 % spare, the others exactly the need
@@ -74,7 +66,7 @@ def measure(n_side, steps):
         "search": lambda c: c + 1e-30 * model.grid(state.xp + c, state.x, model.radius).neighbors[:, :1],
         "stress": lambda c: c + effective_stress(scene.material, params, state.H + c[:, :1, None], state.F,
                                                  state.history)[0][:, :2, 0] * 1e-30,
-        "assembly": lambda c: c + 1e-30 * jnp.sum(acceleration(model, params, state, state.pw + c[0, 0], 0.0)[0])
+        "assembly": lambda c: c + 1e-30 * jnp.sum(accelerate(model, params, state, state.pw + c[0, 0], 0.0)[1])
         + 1e-30 * jnp.sum(pressure_rate(model, params, state, state.v, state.a, state.pw + c[0, 0], state.a_pw)),
     }
     for name, f in parts.items():
@@ -85,12 +77,12 @@ def measure(n_side, steps):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser()
+    ap = parser(__doc__)
     ap.add_argument("--sizes", default="100,1024,6400,25600,102400")
     ap.add_argument("--dtype", default="float64")
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", args.dtype == "float64")
-    rows, load_before = [], os.getloadavg()[0]
+    rows, load_before = [], load_average()[0]
     for p in (int(s) for s in args.sizes.split(",")):
         n_side = round(np.sqrt(p))
         steps = max(20, min(2000, 2_000_000 // p))
@@ -100,10 +92,9 @@ def main(argv=None):
               f"{r['remap_search_every_step']:.3f}  no-remap {r['no_remap']:.3f} | parts: lme {r['part_lme']:.3f} "
               f"search {r['part_search']:.3f} stress {r['part_stress']:.3f} assembly {r['part_assembly']:.3f} "
               f"| compile {r['remap_compile_s']:.1f} s", flush=True)
-    OUT.mkdir(exist_ok=True)
-    meta = {"machine": f"{os.cpu_count()} cores, CPU", "dtype": args.dtype, "load_average_before": load_before,
-            "load_average_after": os.getloadavg()[0]}  # "after" includes this benchmark's own ~1.2 cores
-    (OUT / f"scaling_{args.dtype}.json").write_text(json.dumps({**meta, "rows": rows}, indent=1))
+    # machine()'s load average, taken after the runs, includes this benchmark's own ~1.2 cores
+    write_results(f"scaling_{args.dtype}", {"dtype": args.dtype, "load_average_before": load_before,
+                                            "rows": rows})
     import matplotlib
 
     matplotlib.use("Agg")
@@ -117,7 +108,7 @@ def main(argv=None):
     ax.set_ylabel("µs per point-step")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(OUT / f"scaling_{args.dtype}.png", dpi=110)
+    fig.savefig(RESULTS / f"scaling_{args.dtype}.png", dpi=110)
 
 
 if __name__ == "__main__":

@@ -206,8 +206,10 @@ def get(adjoint) -> AbstractAdjoint:
 def make_step(scene, params, *, integrator="leapfrog", stabilization="adaptive", dtype=None):
     """``(init, step)`` for a loop of your own (as jax-md's ``simulate.nve``): ``init()`` is the state at rest,
     ``step(state, dt)`` the state one step later, health checks included (``state.status``). Both pure
-    and jittable; ``step.model`` is the built model (probe weights, neighbour grid) for reading fields.
-    Build them inside a differentiated function to differentiate with respect to ``params``."""
+    and jittable; ``step.model`` is the built model (probe weights, neighbour grid) for reading fields, and
+    ``step.run(state, dt, n) -> (state, records)`` the jitted loop ``simulate`` compiles: ``n`` (static)
+    steps in one ``lax.scan``, recording time and probes at each (what ``benchmarks/`` time). Build them
+    inside a differentiated function to differentiate with respect to ``params``."""
     from . import integrators as _integrators
     from . import stabilization as _stabilization
     from .step import build_model, initial_state
@@ -221,5 +223,9 @@ def make_step(scene, params, *, integrator="leapfrog", stabilization="adaptive",
     def step(state, dt):
         return _checks.update_status(model, params, _one_step(integ, model, params, state, state, dt))
 
+    def run(state, dt, n):
+        return _jit_chunk(integ, model, params, state, dt, n)
+
     step.model = model
+    step.run = run
     return init, step

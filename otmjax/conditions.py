@@ -20,9 +20,9 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from . import upw
 from .loads import Ramp
 from .regions import Labels, as_labels
+from .stencil import Stencil
 
 
 class NamedLoad(eqx.Module):
@@ -129,10 +129,10 @@ def prescribed_displacement(scene, params, t):
 
 def internal_force(s):
     """f_int (Nn, d) = Σ_P V (σ' − pw I) ∇N of the state ``s``."""
-    nn, d = s.x.shape
-    pw_p = upw.interpolate(s.N, s.nbr, s.pw)
-    total = s.sigma - pw_p[:, None, None] * jnp.eye(d, dtype=s.pw.dtype)
-    return upw.nodal_force(s.dN, s.nbr, s.volume, total, nn)
+    st = Stencil(s.nbr, s.mask, s.N, s.dN, s.x.shape[0])
+    V = s.volume
+    f_eff, f_pw = st.node_sums(divergences=(V[:, None, None] * s.sigma,), gradients=(V * st.interpolate(s.pw),))
+    return f_eff - f_pw
 
 
 def reaction_force(model, params, s):

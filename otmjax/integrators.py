@@ -6,7 +6,9 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from .conditions import has_prescribed, prescribed_displacement
-from .step import lump_and_accelerate, move, pressure_rate
+from .kinematics import move
+from .mass_balance import pressure_rate
+from .momentum import accelerate
 
 
 def _fix(model, v):
@@ -39,8 +41,8 @@ class PredictorCorrector(eqx.Module):
         if v_fixed is not None:
             v_star = jnp.where(jnp.asarray(model.scene.fixed), v_fixed, v_star)
         pw_star = s.pw + 0.5 * dt * s.pw_rate
-        g = move(model, params, s, du, lump=False)  # steps 2-6
-        g, a1, a1_pw = lump_and_accelerate(model, params, g, pw_star, t1)  # steps 4 (mass) and 7
+        g = move(model, params, s, du)  # steps 2-6
+        g, a1, a1_pw = accelerate(model, params, g, pw_star, t1)  # step 7 (with the lumped mass of step 4)
         rate1 = pressure_rate(model, params, g, v_star, a1, pw_star, a1_pw)  # step 8
         v1 = _fix(model, v_star + 0.5 * dt * a1) if v_fixed is None else jnp.where(
             jnp.asarray(model.scene.fixed), v_fixed, v_star + 0.5 * dt * a1)
@@ -71,8 +73,8 @@ class Leapfrog(eqx.Module):
         # components are prescribed, v = Δu/dt).
         rate, (v_p, L) = pressure_rate(model, params, s, v_half, s.a, s.pw, s.a_pw, velocity_at_points=True)
         pw1 = s.pw + dt * rate
-        g = move(model, params, s, du, (dt * v_p, dt * L), lump=False)
-        g, a1, a1_pw = lump_and_accelerate(model, params, g, pw1, t1)
+        g = move(model, params, s, du, (dt * v_p, dt * L))
+        g, a1, a1_pw = accelerate(model, params, g, pw1, t1)
         return eqx.tree_at(
             lambda t: (t.t, t.step, t.v, t.a, t.a_pw, t.pw, t.pw_rate), g, (t1, s.step + 1, v_half, a1, a1_pw, pw1, rate)
         )

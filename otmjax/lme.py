@@ -12,8 +12,7 @@ its result. At a converged root that step has exactly the implicit derivative d�
 need no unrolled Newton history. The step's value reuses the loop's last r, J (a `custom_jvp`), and the
 moments at its result come from the loop's last p as p·exp(Δλ·(x - x_a)), renormalised (`_moments_from`,
 exact, without the base exponent and the max), so a call costs 1 + iterations evaluations of the moments
-(each: K exponentials and one pass over [P, K]) plus that one pass. Measured alone on the re-mapped
-6,400-point block, 0 iterations: 0.295 → 0.232 µs per point with N and ∇N.
+(each: K exponentials and one pass over [P, K]) plus that one pass.
 Convergence means |r| <= max(tol, 64·eps·s) with s² = Σ p_a |x - x_a|²: the floor matters in float32 only.
 
 Robustness (points on or outside the node hull, where J becomes singular): J is regularised by
@@ -22,12 +21,8 @@ limited to |Δλ| ≤ `_MAX_STEP / s` with s² = Σ p_a |x - x_a|² (the exponen
 _MAX_STEP per step, a trust region), points already converged are frozen, and every division is guarded:
 the outputs are finite for any input, and such points are reported with `converged = False`.
 
-Layout: point-major [P, K], one array per vector component. DESIGN.md found neighbour-major [K, P] 2×
-faster in C; with XLA on this 2-core CPU it is the other way round. Measured, float64, 2-D, K = 16,
-10⁴ points, whole call: [P, K] 0.87 µs/point (5 Newton iterations) and 0.56 (2); [K, P] with transposes
-in and out 2.57 and 1.89. XLA's CPU reductions over a non-minor axis do not vectorise (a sum over K of
-a [K, P] array: 0.069 µs/point against 0.009 for [P, K]); even with the K sums unrolled into row adds,
-the moments cost 0.25 µs/point against 0.15 for [P, K].
+Layout: point-major [P, K], one array per vector component, sums over K by ``kernels.row_sums``
+(why, measured against neighbour-major [K, P]: benchmarks/README.md, "Layout of the LME").
 """
 
 import math
@@ -37,7 +32,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from .upw import row_sums
+from .kernels import row_sums
 
 # Newton iteration cap. Measured cold starts (λ0 = 0) to |r| <= 1e-10 m, float64, h = 1 m, thousands of
 # random points >= 0.02 h inside a regular node grid, most over all points: γ = 0.8 / 1.8 / 4 take

@@ -30,7 +30,7 @@ class Scene(eqx.Module):
     pw = 0; ``traction (Nn, d)`` nodal force per unit load amplitude (load · history(t) · traction);
     ``prescribed (Nn, d)`` displacement per unit load amplitude for imposed-displacement scenes;
     ``boundary (Nn, d)`` the boundary integrals ∮ N_a n dΓ (lumped), which switch on the integration
-    consistency correction of the gradients (``upw.consistent_gradients``).
+    consistency correction of the gradients (``stencil.consistent_gradients``).
 
     Regions (``otmjax.regions``): ``regions`` names them, ``point_region (P,)`` gives each point's index
     into ``regions``, and ``region_materials`` each region's law (empty: ``material`` everywhere).

@@ -99,9 +99,7 @@ def _throw_in_graph(res: Result) -> Result:
 
 
 def _snapshot(model, s: State) -> dict:
-    from .upw import interpolate
-
-    pw_p = interpolate(s.N, s.nbr, s.pw)
+    pw_p = model.stencil(s).interpolate(s.pw)
     return {
         "t": float(s.t), "nodes_x": np.asarray(s.x), "nodes_u": np.asarray(s.u), "nodes_pw": np.asarray(s.pw),
         "points_x": np.asarray(s.xp), "points_pw": np.asarray(pw_p),

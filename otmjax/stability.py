@@ -8,6 +8,7 @@ spectral radius ρ: ρ > 1 means some mode grows every step, whatever the load.
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,18 +17,18 @@ from jax.flatten_util import ravel_pytree
 from . import integrators as _integrators
 from . import regions
 from . import stabilization as _stabilization
-from .params import Params
-from .scene import Scene
-from .step import (
+from .kinematics import (
     XI_COLD_SWEEPS,
-    build_model,
     consistent,
     effective_stress,
-    initial_state,
-    lumped_matrices,
     node_table,
+    porous_state,
     shape_functions,
 )
+from .momentum import lumped_matrices
+from .params import Params
+from .scene import Scene
+from .step import build_model, initial_state
 from .timestep import critical_time_step
 
 _EVOLVING = ("u", "v", "a", "a_pw", "pw", "pw_rate", "xp", "H")
@@ -51,21 +52,15 @@ def step_jacobian(scene: Scene, params: Params, *, integrator="leapfrog", stabil
         x = X + f["u"]
         _, _, shape, _ = shape_functions(model, params, f["xp"], x, s0.lam, s0.nbr, s0.mask, search=False)
         F = f["H"] + jnp.eye(scene.dim, dtype=f["H"].dtype)
-        J = jnp.linalg.det(F)
-        volume = J * jnp.asarray(scene.volumes)
-        pp = regions.point_params(scene, params)
-        n = 1.0 - (1.0 - pp.n0) / J
+        J, volume, n, rho = porous_state(scene, params, f["H"], z0.dtype)  # the step's own steps 2-4
         dN, _ = consistent(model, shape.N, shape.dN, s0.nbr, volume, s0.xi, XI_COLD_SWEEPS)
-        rho = n * pp.rho_w + (1 - n) * pp.rho_s
         table, _ = node_table(model, shape.N, dN, s0.nbr, s0.mask)
-        mass, storage = lumped_matrices(model, pp, shape.N, s0.nbr, rho, n, volume, table)
-        tau, _, _ = regions.stress(scene, params, f["H"], F, s0.history, effective_stress)
-        return s0.__class__(**{
+        s = s0.__class__(**{
             **{k: getattr(s0, k) for k in s0.__dataclass_fields__},
-            **f, "x": x, "N": shape.N, "dN": dN, "by_node": table, "J": J, "n": n, "rho": rho, "volume": volume,
-            "mass": mass, "storage": storage,
-            "sigma": tau / J[:, None, None],
-        })
+            **f, "x": x, "N": shape.N, "dN": dN, "by_node": table, "J": J, "n": n, "rho": rho, "volume": volume})
+        mass, storage = lumped_matrices(model.stencil(s), regions.point_params(scene, params), rho, n, volume)
+        tau, _, _ = regions.stress(scene, params, f["H"], F, s0.history, effective_stress)
+        return eqx.tree_at(lambda t: (t.mass, t.storage, t.sigma), s, (mass, storage, tau / J[:, None, None]))
 
     def flat_step(z):
         s1 = integ.step(model, params, as_state(z), dt)

@@ -39,8 +39,8 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
+from . import kernels
 from .analytic import p_wave_speed
-from .upw import row_sums
 
 
 class Stabilization(eqx.Module):
@@ -61,6 +61,33 @@ class Stabilization(eqx.Module):
         """The same terms with W = 1: the linear operator whose stability bounds the adaptive one."""
         return Stabilization(self.name, self.lap_sign, self.acc_sign, self.projection)
 
+    def extra_divergences(self, model, s, pw, a_pw) -> tuple:
+        """Nodal vector fields whose divergence at the points the strategy's source needs (the projection's
+        wide gradient), taken in the mass balance's pass over the stencil."""
+        return (wide_gradient(model, s, pw, a_pw),) if self.uses_alpha and self.projection else ()
+
+    def add_terms(self, model, params, s, v, pw, grad_pw, div_extra, c_acc, flux, density):
+        """The mass balance's (c_ü, q, source density) with this strategy's terms added (module docstring);
+        ``params`` per point, ``div_extra`` the divergences of ``extra_divergences``."""
+        if not self.uses_alpha:
+            return c_acc, flux, density
+        alpha = dme_alpha(params, s, jnp.asarray(model.scene.point_spacing, pw.dtype))
+        if self.sensor_q0:
+            alpha = alpha * dynamic_weight(s.mass, v, s.storage, pw, self.sensor_q0)
+        if self.acc_sign:
+            c_acc = c_acc + self.acc_sign * alpha * s.rho
+        if self.lap_sign:
+            flux = flux - self.lap_sign * alpha[:, None] * grad_pw
+        if self.projection:
+            density = density + alpha * s.rho * div_extra[0]
+        return c_acc, flux, density
+
+    def laplacian_coefficient(self, model, params, s):
+        """The α of the compact Laplacian the strategy adds to Darcy's κ (for the diffusion time step), else 0."""
+        if self.lap_sign > 0:
+            return dme_alpha(params, s, jnp.asarray(model.scene.point_spacing, s.pw.dtype))
+        return 0.0
+
 
 NONE = Stabilization("none", 0, 0, False)
 DME = Stabilization("dme", -1, -1, False)
@@ -78,10 +105,7 @@ def dynamic_weight(mass, v, storage, pw, q0: float):
 
     Smooth where any pore pressure is stored (gradients through the weight are exact); 0 at rest.
     """
-    # both sums in one variadic reduce: as two, XLA CPU (0.10) hands each to a YNNPACK call costing ~65 µs
-    # on 6,561 nodes, 0.02 µs per point-step of the 6,400-point block
-    speed2 = sum(v[:, i] ** 2 for i in range(v.shape[-1]))  # not jnp.sum(axis=-1): another YNNPACK call
-    kinetic, stored = (0.5 * x[0] for x in row_sums((mass * speed2)[None], (storage * pw**2)[None]))
+    kinetic, stored = (0.5 * x for x in kernels.totals(mass * kernels.squared_norms(v), storage * pw**2))
     stored = q0 * stored
     # no stored energy (at rest, or pw = 0 everywhere): W = 1 if anything moves, else 0. The double
     # `where` keeps derivatives finite there (K/tiny would give 0·0/0 in forward mode at rest).

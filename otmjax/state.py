@@ -17,7 +17,7 @@ class State(eqx.Module):
     gradient less the identity: per-step increments ~1e-9 would round away in float32 against I), ``J = det F``, ``n`` porosity,
     ``rho`` mixture density, ``volume``, ``sigma`` effective Cauchy stress (in-plane block, tension
     positive), ``history`` material history, ``eps_p`` equivalent plastic strain. Shape functions at
-    ``xp``: ``nbr``/``mask`` neighbour table, ``N``, ``dN`` (integration-consistent when the scene allows, ``upw.consistent_gradients``), the same table read by node ``by_node`` (width 0 unless the scene never re-maps), LME multipliers ``lam`` and ``lme_ok``. The run's health: ``status`` and ``failed_step``
+    ``xp``: ``nbr``/``mask`` neighbour table, ``N``, ``dN`` (integration-consistent when the scene allows, ``stencil.consistent_gradients``), the same table read by node ``by_node`` (width 0 unless the scene never re-maps), LME multipliers ``lam`` and ``lme_ok``. The run's health: ``status`` and ``failed_step``
     (``checks.update_status``), carried so that a diverged run is named under jit, grad and vmap too.
     """
 
@@ -45,7 +45,7 @@ class State(eqx.Module):
     mask: Bool[Array, "points K"]
     N: Float[Array, "points K"]
     dN: Float[Array, "points K dim"]
-    by_node: Any  # upw.ByNode: the table read by node, for the sums into nodes of a scene that never re-maps
+    by_node: Any  # kernels.ByNode: the table read by node, for the sums into nodes of a scene that never re-maps
     xi: Float[Array, "nodes dim"]  # integration-consistency multipliers (warm start, like lam)
     lam: Float[Array, "points dim"]
     lme_ok: Bool[Array, " points"]

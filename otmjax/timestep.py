@@ -9,9 +9,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import analytic, regions, upw
+from . import analytic, regions
 from .params import Params
 from .scene import Scene
+from .stencil import Stencil
 
 
 def critical_time_step(scene: Scene, params: Params) -> float:
@@ -28,28 +29,22 @@ def diffusion_time_step(model, params: Params, state, iterations: int = 40) -> f
     stabilization adds, α = τ0 h/(ρVc)), by power iteration on the initial state's operators. High
     permeability (k ≳ 1e-3 m/s) or a compact LME (large γ) can make it stricter than the CFL bound.
     """
-    from .stabilization import dme_alpha
-
     sc = model.scene
-    stab = model.stabilization
     pp = regions.point_params(sc, params)
-    coeff = pp.kappa + 0.0 * state.n
-    if stab.lap_sign > 0:
-        coeff = coeff + dme_alpha(pp, state, jnp.asarray(sc.point_spacing, state.pw.dtype))
+    coeff = pp.kappa + 0.0 * state.n + model.stabilization.laplacian_coefficient(model, pp, state)
     free = ~jnp.asarray(sc.drained)
     p0 = jnp.where(free, jnp.asarray(np.random.default_rng(0).standard_normal(sc.n_nodes)), 0.0)
-    lam = float(_power_iteration(coeff, state.N, state.dN, state.nbr, state.volume, state.storage, free, p0,
-                                 iterations))
+    lam = float(_power_iteration(coeff, Stencil(state.nbr, state.mask, state.N, state.dN, sc.n_nodes),
+                                 state.volume, state.storage, free, p0, iterations))
     return math.inf if lam == 0.0 else 2.0 / lam
 
 
-@partial(jax.jit, static_argnums=(8,))
-def _power_iteration(coeff, N, dN, nbr, volume, storage, free, p, iterations):
+@partial(jax.jit, static_argnums=(6,))
+def _power_iteration(coeff, stencil, volume, storage, free, p, iterations):
     """Largest eigenvalue of p ↦ S⁻¹ Σ V ∇N·coeff ∇p (free nodes), compiled once per layout shape."""
 
     def apply(p):
-        flux = coeff[:, None] * upw.gradient(dN, nbr, p)
-        lap = upw.weak_source_and_flux(N, dN, nbr, volume, 0.0 * coeff, flux, p.shape[0])
+        lap = stencil.node_sums(divergences=((volume * coeff)[:, None] * stencil.gradient(p),))[0]
         return jnp.where(free, lap / storage, 0.0)
 
     def body(_, carry):

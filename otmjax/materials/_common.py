@@ -18,6 +18,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ..analytic import lame
+from ..kernels import matmul
 
 Tensors = Float[Array, "*batch 3 3"]
 Scalars = Float[Array, "*batch"]
@@ -143,14 +144,6 @@ def left_cauchy_green_minus_identity(H: Tensors) -> Tensors:
     """b − I = F Fᵀ − I = H + Hᵀ + H Hᵀ for F = I + H, without forming F."""
     Ht = jnp.swapaxes(H, -1, -2)
     return H + Ht + matmul(H, Ht)
-
-
-def matmul(A: Tensors, B: Tensors) -> Tensors:
-    """A @ B for stacks of small matrices, written out as products: XLA CPU runs a batched 3×3 dot as a
-    library call, 90 µs per step on 6,400 points against ~15 µs for products it fuses with their neighbours."""
-    rows = [[sum(A[..., i, k] * B[..., k, j] for k in range(A.shape[-1])) for j in range(B.shape[-1])]
-            for i in range(A.shape[-2])]
-    return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
 
 
 def det3(A: Tensors) -> Scalars:

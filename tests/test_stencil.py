@@ -1,24 +1,28 @@
-"""The fast paths against straightforward versions written here (float64, round-off agreement).
+"""The stencil's operators and the kernels under them against straightforward versions written here
+(float64, round-off agreement).
 
-Issue 7: closed-form 2×2 Newton solves with early exit in the LME, one-scatter assemblies, contractions
-over the neighbour slots as one variadic reduce and the one-compilation (while-loop) chunk runner must give
-the results of the plain formulas; the lagged consistency sweep those of sweep-then-apply, to the sweep's
-own residual.
+The stencil's two implementations (scatter-add; read by node) must give the same sums; closed-form 2×2
+Newton solves with early exit in the LME, one-scatter assemblies, contractions over the neighbour slots as
+one variadic reduce and the one-compilation (while-loop) chunk runner the results of the plain formulas;
+the lagged consistency sweep those of sweep-then-apply, to the sweep's own residual.
 """
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import otmjax
-from otmjax import scenes, upw
+from otmjax import kernels, kinematics, scenes
 from otmjax.adjoint import _run_chunk
 from otmjax.integrators import get as get_integrator
+from otmjax.kinematics import shape_functions
 from otmjax.layouts import axis, rectangle
 from otmjax.lme import cutoff_radius, lme_shape_functions
 from otmjax.stabilization import get as get_stabilization
-from otmjax.step import build_model, initial_state, shape_functions
+from otmjax.stencil import NodeStencil, Stencil, consistent_gradients
+from otmjax.step import build_model, initial_state
 from otmjax.timestep import critical_time_step
 
 
@@ -72,7 +76,7 @@ def test_one_scatter_assembly_matches_a_loop():
     for p in range(P):
         for k in range(K):
             ref[nbr[p, k]] += vals[p, k]
-    out = np.asarray(upw.scatter(jnp.asarray(vals), jnp.asarray(nbr), n))
+    out = np.asarray(kernels.scatter(jnp.asarray(vals), jnp.asarray(nbr), n))
     assert np.abs(out - ref).max() < 1e-13
 
 
@@ -96,7 +100,7 @@ def test_one_compilation_chunk_runner_matches_the_scan():
 
 
 def test_written_out_contractions_match_the_einsums():
-    # upw writes the small per-point contractions as d products and the sums over the K slots as one variadic
+    # The stencil (kernels) writes the small per-point contractions as d products and the sums over the K slots as one variadic
     # reduce of per-component gathers (XLA on CPU runs the einsums as batched dots, ~2-3x slower). Reference:
     # the plain einsum formulas. Same sums in another order: agreement to a few ulps of the O(10) values.
     rng = np.random.default_rng(1)
@@ -106,6 +110,7 @@ def test_written_out_contractions_match_the_einsums():
     volume, density = jnp.asarray(rng.random(P)), jnp.asarray(rng.standard_normal(P))
     stress, flux = jnp.asarray(rng.standard_normal((P, 2 * d, d))), jnp.asarray(rng.standard_normal((P, d)))
     u = jnp.asarray(rng.standard_normal((n, d)))
+    st = Stencil(nbr, jnp.ones((P, K), bool), N, dN, n)
 
     def scatter_ref(vals):
         out = np.zeros((n,) + vals.shape[2:])
@@ -113,23 +118,23 @@ def test_written_out_contractions_match_the_einsums():
         return out
 
     force_ref = scatter_ref(volume[:, None, None] * jnp.einsum("pij,pkj->pki", stress, dN))
-    assert np.abs(np.asarray(upw.nodal_force(dN, nbr, volume, stress, n)) - force_ref).max() < 1e-12
+    force = st.node_sums(divergences=(volume[:, None, None] * stress,))[0]
+    assert np.abs(np.asarray(force) - force_ref).max() < 1e-12
     source_ref = scatter_ref(volume[:, None] * (N * density[:, None] + jnp.einsum("pkd,pd->pk", dN, flux)))
-    source = upw.weak_source_and_flux(N, dN, nbr, volume, density, flux, n)
+    source = st.weak_form(volume * density, volume[:, None] * flux)
     assert np.abs(np.asarray(source) - source_ref).max() < 1e-12
-    value, grad = upw.value_and_gradient(N, dN, nbr, u)
+    (value, grad), = st.at_points(values_and_gradients=(u,))[0]
     value_ref = jnp.einsum("pk,pki->pi", N, u[nbr])
     assert np.abs(np.asarray(value) - np.asarray(value_ref)).max() < 1e-13
-    assert np.abs(np.asarray(upw.interpolate(N, nbr, u)) - np.asarray(value_ref)).max() < 1e-13
-    assert np.abs(np.asarray(upw.interpolate(N, nbr, u[:, 0])) - np.asarray(value_ref[:, 0])).max() < 1e-13
+    assert np.abs(np.asarray(st.interpolate(u)) - np.asarray(value_ref)).max() < 1e-13
+    assert np.abs(np.asarray(st.interpolate(u[:, 0])) - np.asarray(value_ref[:, 0])).max() < 1e-13
     grad_ref = jnp.einsum("pki,pkj->pij", u[nbr], dN)
     assert np.abs(np.asarray(grad) - np.asarray(grad_ref)).max() < 1e-13
-    assert np.abs(np.asarray(upw.gradient(dN, nbr, u[:, 1])) - np.asarray(grad_ref[:, 1])).max() < 1e-13
+    assert np.abs(np.asarray(st.gradient(u[:, 1])) - np.asarray(grad_ref[:, 1])).max() < 1e-13
     w = jnp.asarray(rng.standard_normal((n, d)))
-    for got, field in zip(upw.point_sums(None, dN, nbr, divergences=(u, w))[2], (u, w), strict=True):
+    for got, field in zip(kernels.point_sums(None, dN, nbr, divergences=(u, w))[2], (u, w), strict=True):
         assert np.abs(np.asarray(got) - np.asarray(jnp.einsum("pkd,pkd->p", dN, field[nbr]))).max() < 1e-13
-    pairs, (grad_w0,), (div_u,) = upw.point_sums(N, dN, nbr, values_and_gradients=(u,), gradients=(w[:, 0],),
-                                                 divergences=(u,))
+    pairs, (grad_w0,), (div_u,) = st.at_points(values_and_gradients=(u,), gradients=(w[:, 0],), divergences=(u,))
     assert np.abs(np.asarray(pairs[0][0]) - np.asarray(value_ref)).max() < 1e-13
     assert np.abs(np.asarray(pairs[0][1]) - np.asarray(grad_ref)).max() < 1e-13
     assert np.abs(np.asarray(grad_w0) - np.asarray(jnp.einsum("pkd,pk->pd", dN, w[nbr, 0]))).max() < 1e-13
@@ -137,7 +142,7 @@ def test_written_out_contractions_match_the_einsums():
 
 
 def test_sums_read_by_node_match_the_scatters():
-    # upw.by_node transposes the table by a sort; node_sums must give what the scatters give (same sums in
+    # kernels.by_node transposes the table by a sort; node_sums must give what the scatters give (same sums in
     # another order: a few ulps of the O(10) values), padded slots (mask False, N = ∇N = 0) included, and
     # flag a table wider than the width it is given.
     rng = np.random.default_rng(4)
@@ -148,22 +153,63 @@ def test_sums_read_by_node_match_the_scatters():
     dN = jnp.asarray(np.where(mask[..., None], rng.standard_normal((P, K, d)), 0.0))
     nbr, mask = jnp.asarray(np.where(mask, nbr, 0)), jnp.asarray(mask)
     width = int(np.bincount(np.asarray(nbr)[np.asarray(mask)], minlength=n).max())
-    table, overflow = upw.by_node(N, dN, nbr, mask, n, width)
+    table, overflow = kernels.by_node(N, dN, nbr, mask, n, width)
     assert table.width == width and not bool(overflow)
     w, g = jnp.asarray(rng.standard_normal(P)), jnp.asarray(rng.standard_normal(P))
     q = jnp.asarray(rng.standard_normal((P, d)))
-    value, divergence, *gradient = upw.node_sums(table, values=(w,), divergences=(q,), gradients=(g,))
-    assert np.abs(np.asarray(value - upw.scatter(N * w[:, None], nbr, n))).max() < 1e-13
-    div_ref = upw.scatter((dN * q[:, None, :]).sum(-1), nbr, n)
+    value, divergence, *gradient = kernels.node_sums(table, values=(w,), divergences=(q,), gradients=(g,))
+    assert np.abs(np.asarray(value - kernels.scatter(N * w[:, None], nbr, n))).max() < 1e-13
+    div_ref = kernels.scatter((dN * q[:, None, :]).sum(-1), nbr, n)
     assert np.abs(np.asarray(divergence - div_ref)).max() < 1e-13
-    grad_ref = upw.scatter(dN * g[:, None, None], nbr, n)
+    grad_ref = kernels.scatter(dN * g[:, None, None], nbr, n)
     assert np.abs(np.asarray(jnp.stack(gradient, -1) - grad_ref)).max() < 1e-13
-    assert bool(upw.by_node(N, dN, nbr, mask, n, width - 1)[1])
+    assert bool(kernels.by_node(N, dN, nbr, mask, n, width - 1)[1])
+
+
+def test_the_two_stencils_give_the_same_sums():
+    # The model picks the stencil once: scatter-add (scenes that re-map) or read by node (scenes that keep
+    # their table). Every sum into nodes the physics asks for (lumped values, divergences of vectors and of
+    # stacks of rows, gradients, the weak form of a scalar balance) must agree between them and with numpy's
+    # add.at of the plain products (same sums in other orders: a few ulps of the O(10) values).
+    rng = np.random.default_rng(5)
+    P, K, n, d = 60, 8, 45, 2
+    mask = rng.random((P, K)) < 0.8
+    nbr = jnp.asarray(np.where(mask, rng.integers(0, n, (P, K)), 0))
+    N = jnp.asarray(np.where(mask, rng.random((P, K)), 0.0))
+    dN = jnp.asarray(np.where(mask[..., None], rng.standard_normal((P, K, d)), 0.0))
+    mask = jnp.asarray(mask)
+    width = int(np.bincount(np.asarray(nbr)[np.asarray(mask)], minlength=n).max())
+    scatter = Stencil(nbr, mask, N, dN, n)
+    by_node = NodeStencil(nbr, mask, N, dN, n, eqx.filter_jit(kernels.by_node)(N, dN, nbr, mask, n, width)[0])
+
+    def add_at(vals):
+        out = np.zeros((n,) + vals.shape[2:])
+        np.add.at(out, np.asarray(nbr), np.asarray(vals))
+        return out
+
+    w1, w2, g = (jnp.asarray(rng.standard_normal(P)) for _ in range(3))
+    q, T = jnp.asarray(rng.standard_normal((P, d))), jnp.asarray(rng.standard_normal((P, 3, d)))
+    refs = (add_at(N * w1[:, None]), add_at(N * w2[:, None]), add_at(jnp.einsum("pkd,pd->pk", dN, q)),
+            add_at(jnp.einsum("pmd,pkd->pkm", T, dN)), add_at(dN * g[:, None, None]))
+    weak_ref = add_at(N * w1[:, None] + jnp.einsum("pkd,pd->pk", dN, q))
+    @eqx.filter_jit  # compiled whole: op by op, the by-node sums took ~15 s in the suite
+    def all_sums(st):
+        # the gradients alone too, as the forces' pore-pressure part and the diffusion bound ask for them
+        return (st.node_sums(values=(w1, w2), divergences=(q, T), gradients=(g,)), st.weak_form(w1, q),
+                st.node_sums(gradients=(g,))[0])
+
+    for st in (scatter, by_node):
+        sums, weak, grad_alone = all_sums(st)
+        assert [x.shape for x in sums] == [(n,), (n,), (n,), (n, 3), (n, d)]
+        for got, ref in zip(sums, refs, strict=True):
+            assert np.abs(np.asarray(got) - ref).max() < 1e-12
+        assert np.abs(np.asarray(weak) - weak_ref).max() < 1e-12
+        assert np.abs(np.asarray(grad_alone) - refs[-1]).max() < 1e-12
 
 
 @pytest.mark.slow  # ~30 s; the column (never re-searched, read by node) is verified against Terzaghi by default
 def test_a_scene_that_never_remaps_sums_by_node_with_the_result_of_the_scatters():
-    # A scene that never re-maps reads its sums into nodes by node (upw.node_sums); reference: the same
+    # A scene that never re-maps reads its sums into nodes by node (kernels.node_sums); reference: the same
     # model with the scatters (by_node_width 0). Same sums in another order, 100 steps of the leapfrog with
     # the adaptive stabilization: pw measured 2.7e-16 of max|pw| apart (5.5e-16 after 200), 1e-12 leaves
     # room for the run's growth of round-off; the reverse-mode gradient of Σ pw² with respect to k (which
@@ -192,10 +238,12 @@ def test_a_scene_that_never_remaps_sums_by_node_with_the_result_of_the_scatters(
 
 
 def _plain_leapfrog_step(model, params, s, dt):
-    """The leapfrog written plainly: Δu transported by ``move`` itself, the mass lumped in ``move``, the
-    pressure rate with the divergence of v from its own sums."""
+    """The leapfrog written plainly: Δu transported by ``move`` itself, the pressure rate with the
+    divergence of v from its own sums."""
     from otmjax.integrators import _constrain
-    from otmjax.step import acceleration, move, pressure_rate
+    from otmjax.kinematics import move
+    from otmjax.mass_balance import pressure_rate
+    from otmjax.momentum import accelerate
 
     fixed = jnp.asarray(model.scene.fixed)
     t1 = s.t + dt
@@ -203,14 +251,14 @@ def _plain_leapfrog_step(model, params, s, dt):
     v_half = jnp.where(fixed, 0.0 if v_fixed is None else v_fixed, s.v + dt * s.a)
     rate = pressure_rate(model, params, s, v_half, s.a, s.pw, s.a_pw)
     g = move(model, params, s, du)
-    a1, _ = acceleration(model, params, g, s.pw + dt * rate, t1)
+    g, a1, _ = accelerate(model, params, g, s.pw + dt * rate, t1)
     return g, a1, s.pw + dt * rate
 
 
 @pytest.mark.slow  # ~45 s on 2 cores
 def test_the_leapfrog_matches_its_plain_form_with_prescribed_displacements():
     # The leapfrog takes the transport from the pressure rate's pass as dt × (v_{k+1/2} at the points, its
-    # gradient), and lumps the mass with the forces. Reference: the plain step above. On the vertical cut
+    # gradient). Reference: the plain step above. On the vertical cut
     # (prescribed strip nodes, where Δu = dt (Δu/dt) only to round-off), from a state 5 steps in, re-mapping
     # and not: same formulas, sums in another order, so agreement to round-off (bar 1e-12 relative).
     for remap_every in (1, 0):
@@ -269,33 +317,34 @@ def test_consistency_sweeps_reach_the_boundary_integrals():
     b = jnp.asarray(scene.boundary)
 
     def miss(dN):
-        total = upw.scatter(s0.volume[:, None, None] * dN, s0.nbr, scene.n_nodes)
+        total = kernels.scatter(s0.volume[:, None, None] * dN, s0.nbr, scene.n_nodes)
         return float(jnp.abs(total - b).max() / jnp.abs(b).max())
 
     assert miss(raw.dN) > 1e-2
 
     @jax.jit
     def sweep(xi):  # one compiled sweep, called 800 times (800 sweeps op by op took 36 s)
-        return upw.consistent_gradients(raw.N, raw.dN, s0.nbr, s0.volume, b, scene.n_nodes, xi, 1)
+        return consistent_gradients(Stencil(s0.nbr, s0.mask, raw.N, raw.dN, scene.n_nodes), s0.volume, b, xi, 1)
 
     xi = jnp.zeros_like(s0.xi)
     for _ in range(800):
         xi = sweep(xi)[1]
-    dN, _ = upw.consistent_gradients(raw.N, raw.dN, s0.nbr, s0.volume, b, scene.n_nodes, xi, 0)
+    dN, _ = consistent_gradients(Stencil(s0.nbr, s0.mask, raw.N, raw.dN, scene.n_nodes), s0.volume, b, xi, 0)
     assert miss(dN) < 1e-12
     assert float(jnp.abs(dN.sum(axis=1)).max()) < 1e-12 * float(jnp.abs(dN).max())
 
 
-def _sweep_then_apply(N, dN, nbr, volume, boundary, n_nodes, xi, sweeps=1):
+def _sweep_then_apply(stencil, volume, boundary, xi, sweeps=1):
     """The straightforward correction: Jacobi sweeps on Σ V ∇Ñ(ξ) = b, then ∇Ñ from the updated ξ."""
-    m = upw.lumped(N, nbr, volume, n_nodes)[:, None]
-    base = upw.scatter(volume[:, None, None] * dN, nbr, n_nodes)
+    N, dN, nbr, n_nodes = stencil.N, stencil.dN, stencil.nbr, stencil.n_nodes
+    m = kernels.scatter(N * volume[:, None], nbr, n_nodes)[:, None]
+    base = kernels.scatter(volume[:, None, None] * dN, nbr, n_nodes)
 
     def correction(xi):
         return xi[nbr] - jnp.einsum("pk,pkd->pd", N, xi[nbr])[:, None, :]
 
     for _ in range(sweeps):
-        xi = xi + (boundary - base - upw.scatter(volume[:, None, None] * N[..., None] * correction(xi), nbr,
+        xi = xi + (boundary - base - kernels.scatter(volume[:, None, None] * N[..., None] * correction(xi), nbr,
                                                   n_nodes)) / m
     return dN + N[..., None] * correction(xi), xi
 
@@ -313,11 +362,11 @@ def test_lagged_consistency_sweep_matches_sweep_then_apply(monkeypatch):
     def run():
         state = initial_state(model, params)
         state, _ = jax.jit(lambda s: _run_chunk(get_integrator("leapfrog"), model, params, s, dt, 1000))(state)
-        total = upw.scatter(state.volume[:, None, None] * state.dN, state.nbr, scene.n_nodes)
+        total = kernels.scatter(state.volume[:, None, None] * state.dN, state.nbr, scene.n_nodes)
         return state, float(jnp.abs(total - b).max() / jnp.abs(b).max())
 
     fast, miss_fast = run()
-    monkeypatch.setattr(upw, "consistent_gradients", _sweep_then_apply)
+    monkeypatch.setattr(kinematics, "consistent_gradients", _sweep_then_apply)
     plain, miss_plain = run()
     scale = float(jnp.abs(plain.pw).max())
     assert scale > 0

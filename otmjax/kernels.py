@@ -1,11 +1,9 @@
-"""Discrete u-pw operators on material points (Navas et al. 2023, Eqs. 9-10, 31-33).
+"""Performance kernels: how the sums over the neighbour table are laid out for XLA on CPU.
 
-Every operator is a gather from the point's K neighbour nodes or a scatter-add back to nodes. Arrays:
-``N (P, K)``, ``dN (P, K, d)`` (exactly zero in padded slots), ``nbr (P, K)`` node indices, point
-fields with leading ``P``, nodal fields with leading ``Nn``.
-
-While the table does not change, the sums into nodes are faster read by node (``ByNode``, ``node_sums``):
-a gather of point fields from each node's M supporting points instead of a scatter-add.
+Everything here computes what its plain ``jnp`` form would (round-off apart); each trick carries a one-line
+why and the measurement that chose it. The physics never calls this module directly: it calls the
+``Stencil`` (``otmjax.stencil``), whose two implementations (scatter-add; read by node) are built on these.
+Arrays: ``N (P, K)``, ``dN (P, K, d)`` (exactly zero in padded slots), ``nbr (P, K)`` node indices.
 """
 
 from __future__ import annotations
@@ -17,7 +15,7 @@ import jax
 import jax.numpy as jnp
 
 
-def _contract_last(a, b):
+def contract_last(a, b):
     """Σ_j a[..., j] b[..., j] (broadcasting), written as d products.
 
     XLA on CPU runs a tiny batched einsum ("pij,pkj->pki", "pkd,pd->pk") as a batched dot, ~3x slower
@@ -67,25 +65,6 @@ def scatter(values, nbr, n_nodes):
     return jnp.zeros((n_nodes,) + values.shape[2:], values.dtype).at[nbr].add(values)
 
 
-def interpolate(N, nbr, nodal):
-    """Σ_a N_a f_a at each point: (P,) for scalar nodal fields, (P, d) for vector ones."""
-    if nodal.ndim == 1:
-        return row_sums(N * gather(nodal, nbr))[0]
-    return jnp.stack(row_sums(*(N * gather(nodal[:, i], nbr) for i in range(nodal.shape[1]))), axis=-1)
-
-
-def gradient(dN, nbr, nodal_scalar):
-    """∇f = Σ_a f_a ∇N_a at each point (P, d)."""
-    return point_sums(None, dN, nbr, gradients=(nodal_scalar,))[1][0]
-
-
-def value_and_gradient(N, dN, nbr, nodal_vector):
-    """(Σ_a N_a v_a (P, d), Σ_a v_a ⊗ ∇N_a (P, d, d)): one pass of ``point_sums``.
-
-    The second is the (velocity) gradient, whose trace is the divergence (B m in Eq. 10)."""
-    return point_sums(N, dN, nbr, values_and_gradients=(nodal_vector,))[0][0]
-
-
 def point_sums(N, dN, nbr, *, values_and_gradients=(), gradients=(), divergences=()):
     """Several nodal fields at the points in one pass over the table (one gather of packed nodal rows,
     one variadic reduce): ([(Σ N v (P, d), Σ v ⊗ ∇N (P, d, d)) for v in values_and_gradients], [Σ f ∇N
@@ -125,63 +104,6 @@ def point_sums(N, dN, nbr, *, values_and_gradients=(), gradients=(), divergences
         pairs.append((value, jnp.stack(take(d * d), axis=-1).reshape(value.shape[:1] + (d, d))))
     grads = [jnp.stack(take(d), axis=-1) for _ in gradients]
     return pairs, grads, take(len(divergences))
-
-
-def lumped(N, nbr, point_weight, n_nodes):
-    """Row-sum lumped matrix Σ_P N_a w_P (e.g. w = ρV: the lumped mass Ms of Eq. 10)."""
-    return scatter(N * point_weight[:, None], nbr, n_nodes)
-
-
-def nodal_force(dN, nbr, volume, stress, n_nodes):
-    """Σ_P V_P σ_P ∇N_a for point tensors σ (P, m, d), m ≥ d rows stacked (Rs, Rpw of Eq. 9), (Nn, m)."""
-    return scatter(volume[:, None, None] * _contract_last(stress[:, None], dN[:, :, None, :]), nbr, n_nodes)
-
-
-def weak_source_and_flux(N, dN, nbr, volume, density, flux, n_nodes):
-    """Σ_P V_P (N_a s_P + ∇N_a · q_P): a source density s and a flux q tested together, one scatter, (Nn,)."""
-    per = N * density[:, None] + _contract_last(dN, flux[:, None, :])
-    return scatter(volume[:, None] * per, nbr, n_nodes)
-
-
-def consistent_gradients(N, dN, nbr, volume, boundary, n_nodes, xi, sweeps=1):
-    """Shape-function gradients corrected for integration consistency (after VCI, Chen et al. 2013).
-
-    With one quadrature point per cell, Σ_P V_P ∇N_a(x_P) differs from the boundary integral
-    b_a = ∮ N_a n dΓ wherever a node's neighbourhood is not symmetric (graded spacing, near boundaries),
-    so a uniform stress or pore pressure produces spurious nodal forces (REFERENCE E.4 item 5's bump at a
-    0.25 → 0.5 m grading). We use
-
-        ∇Ñ_a(x_P) = ∇N_a(x_P) + N_a(x_P) (ξ_a - Σ_c N_c(x_P) ξ_c),
-
-    for trial and test functions alike, so the discrete operators keep their symmetric (energy-
-    conserving) pairing and Σ_a ∇Ñ_a = 0 (rigid translations stay strain-free). ξ (Nn, d) solves
-    Σ_P V_P ∇Ñ_a = b_a by Jacobi sweeps ξ ← ξ - (Σ_P V_P ∇Ñ_a(ξ) - b_a) / Σ_P V_P N_a (on the lumped-minus-
-    consistent mass system, whose constant null space does not change ∇Ñ), warm-started from the
-    previous ``xi`` like the LME multipliers.
-
-    The sweep's residual is the scatter of the corrected gradients themselves, so the gradients are built
-    with ξ before the last sweep: ∇Ñ uses ξ after ``sweeps - 1`` sweeps, and the returned ξ has one sweep
-    more, for the next call. Per re-map (one sweep) that is one gather of ξ and two scatters instead of
-    two gathers and four (0.32 → 0.18 µs of CPU time per point in the profile of the re-mapped block),
-    the correction lagging the geometry by one re-map. (The divisor Σ_P V_P N_a costs a scatter; the last
-    lumped mass over ρ(n0) saves it, 3.6 % of a re-mapped step, but under strong compaction, V ∝ J, it
-    overestimates by 1/J and slows the sweep: a column compacted to J = 0.65 then failed an LME check
-    before its pores closed. Kept exact.) Returns (∇Ñ, ξ).
-    """
-    d = dN.shape[-1]
-    m = lumped(N, nbr, volume, n_nodes)[:, None]
-
-    def corrected(xi):
-        xi_nb = [gather(xi[:, i], nbr) for i in range(d)]
-        mean = row_sums(*(N * x for x in xi_nb))  # Σ_c N_c ξ_c at each point
-        return jnp.stack([dN[..., i] + N * (x - c[:, None]) for i, (x, c) in enumerate(zip(xi_nb, mean))], axis=-1)
-
-    dn = corrected(xi)
-    for sweep in range(sweeps):
-        xi = xi - (scatter(volume[:, None, None] * dn, nbr, n_nodes) - boundary) / m
-        if sweep < sweeps - 1:  # the last sweep's ξ is for the next call
-            dn = corrected(xi)
-    return dn, xi
 
 
 class ByNode(eqx.Module):
@@ -249,3 +171,28 @@ def node_sums(table: ByNode, values=(), divergences=(), gradients=()):
         gp = next(col)
         terms += [dN[..., j] * gp for j in range(d)]
     return row_sums(*terms)
+
+
+def trace(L):
+    """Σ_i L[:, i, i] of a stack of d×d matrices, written as d adds: ``jnp.trace`` is a YNNPACK reduce on
+    XLA CPU (JAX 0.10), 180 µs per step for div v at 6,400 points."""
+    return sum(L[:, i, i] for i in range(L.shape[-1]))
+
+
+def squared_norms(v):
+    """|v|² per row of an (n, d) array as d products: ``jnp.sum(axis=-1)`` is another YNNPACK call."""
+    return sum(v[:, i] ** 2 for i in range(v.shape[-1]))
+
+
+def totals(*vectors):
+    """Σ of each 1-D array, all in one variadic reduce: as separate sums XLA CPU (0.10) hands each to a
+    YNNPACK call, ~65 µs each on 6,561 nodes (0.02 µs per point-step of the 6,400-point block)."""
+    return tuple(x[0] for x in row_sums(*(v[None] for v in vectors)))
+
+
+def matmul(A, B):
+    """A @ B for stacks of small matrices, written out as products: XLA CPU runs a batched 3×3 dot as a
+    library call, 90 µs per step on 6,400 points against ~15 µs for products it fuses with their neighbours."""
+    rows = [[sum(A[..., i, k] * B[..., k, j] for k in range(A.shape[-1])) for j in range(B.shape[-1])]
+            for i in range(A.shape[-2])]
+    return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
