@@ -15,14 +15,12 @@ the first call (tracing, compiling, running); "again" a second call of the same 
 from __future__ import annotations
 
 import json
-import os
 import pathlib
-import platform
 import subprocess
 import sys
-import time
 
-RESULTS = pathlib.Path(__file__).parent / "results"
+from benchmarks.harness import RESULTS, load_average, parser, stopwatch, write_results
+
 RUNS = [("forward", n) for n in (10**3, 10**4, 10**5)] + [("checkpointed", n) for n in (10**3, 10**4, 10**5)] \
     + [("plain", n) for n in (10**3, 3 * 10**3, 10**4)]
 
@@ -62,10 +60,10 @@ def child(mode: str, n_steps: int) -> dict:
     x = jnp.array([float(params.k), float(params.tau0)])
     baseline = _rss_mb("VmRSS")
     times = []
-    for _ in range(2):
-        start = time.perf_counter()
+    for _ in range(2):  # first call (trace, compile, run) and a second one: not a median
+        clock = stopwatch()
         out = jax.block_until_ready(fn(x))
-        times.append(time.perf_counter() - start)
+        times.append(clock())
     return {"mode": mode, "steps": n_steps, "first_s": times[0], "again_s": times[1],
             "us_per_step": 1e6 * times[1] / n_steps, "peak_rss_mb": _rss_mb("VmHWM"), "baseline_rss_mb": baseline,
             "nodes": scene.n_nodes, "points": scene.n_points, "dt": dt, "value": [float(v) for v in jnp.ravel(out)]}
@@ -74,7 +72,7 @@ def child(mode: str, n_steps: int) -> dict:
 def main():
     rows = []
     for mode, n in RUNS:
-        load = os.getloadavg()[0]
+        load = load_average()[0]
         proc = subprocess.run([sys.executable, "-m", "benchmarks.bench_adjoint", mode, str(n)], capture_output=True,
                               text=True, check=False, cwd=pathlib.Path(__file__).parent.parent)
         if proc.returncode != 0:
@@ -85,10 +83,8 @@ def main():
         print(f"{mode:>12} {n:>7} steps: first {row['first_s']:7.1f} s, again {row['again_s']:7.2f} s "
               f"({row['us_per_step']:6.0f} µs/step), peak RSS {row['peak_rss_mb']:7.0f} MB "
               f"(baseline {row['baseline_rss_mb']:.0f}), load {load:.1f}", flush=True)
-    report = {"rows": rows, "machine": platform.machine(), "cpus": os.cpu_count(), "python": platform.python_version(),
-              "notes": __doc__}
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "adjoint.json").write_text(json.dumps(report, indent=1))
+    # x64: the children's (this process only spawns them)
+    write_results("adjoint", {"machine": {"x64": True}, "rows": rows, "notes": __doc__})
     _plot(rows)
 
 
@@ -115,7 +111,14 @@ def _plot(rows):
 
 
 if __name__ == "__main__":
-    if len(sys.argv) == 3:
-        print(json.dumps(child(sys.argv[1], int(sys.argv[2]))))
-    else:
+    ap = parser(__doc__)
+    ap.add_argument("mode", nargs="?", choices=sorted({m for m, _ in RUNS}),
+                    help="child process: one measurement, printed as a JSON line (no arguments: every run)")
+    ap.add_argument("steps", nargs="?", type=int, help="child process: number of steps")
+    args = ap.parse_args()
+    if args.mode is not None and args.steps is not None:
+        print(json.dumps(child(args.mode, args.steps)))  # the child's answer to its parent, on stdout
+    elif args.mode is None and args.steps is None:
         main()
+    else:
+        ap.error("a child measurement needs both mode and steps")

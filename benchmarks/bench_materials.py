@@ -9,24 +9,18 @@ rows compare the tensor logarithm by the Jacobi eigensolver of `otmjax.materials
 the elastic, cone and apex regions (the cost is branch-free: every point evaluates all three).
 """
 
-import json
-import os
-import pathlib
-import platform
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks._timing import timed
+from benchmarks.harness import machine, parser, timed, write_results
 from otmjax.materials import DruckerPrager, EhlersEipper, NeoHookean, log_spd
 
 jax.config.update("jax_enable_x64", True)
 
 POINTS = 10**5
 REPEATS = 7
-RESULTS = pathlib.Path(__file__).parent / "results" / "materials.json"
 
 
 class Params(eqx.Module):
@@ -63,7 +57,8 @@ def _row(name, fn, *args):
     }
 
 
-def main() -> None:
+def main(argv=None) -> None:
+    parser(__doc__).parse_args(argv)
     rng = np.random.default_rng(0)
     F = np.eye(3) + 0.02 * rng.standard_normal((POINTS, 3, 3))
     F_plane = F.copy()
@@ -94,22 +89,11 @@ def main() -> None:
     rows.append(_row("tensor log, Jacobi (log_spd)", log_spd, B))
     rows.append(_row("tensor log, jnp.linalg.eigh", _eigh_log, B))
 
-    report = {
-        "points": POINTS,
-        "dtype": "float64",
-        "repeats": REPEATS,
-        "device": str(jax.devices()[0]),
-        "cpu_count": os.cpu_count(),
-        "load_average_1min": os.getloadavg()[0],  # the machine is shared: timings scale with the load
-        "machine": platform.machine(),
-        "jax": jax.__version__,
-        "rows": rows,
-    }
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(report, indent=2))
-    print(
-        f"{POINTS} points, float64, {report['device']}, median of {REPEATS} runs, load {report['load_average_1min']:.1f}"
-    )
+    meta = machine()  # the machine is shared: timings scale with its load average
+    write_results("materials", {"machine": meta, "points": POINTS, "dtype": "float64", "repeats": REPEATS,
+                                "rows": rows})
+    print(f"{POINTS} points, float64, {meta['device_kind']}, median of {REPEATS} runs, "
+          f"load {meta['load_average'][0]:.1f}")
     print(f"{'case':52s} {'us/point':>9s} {'min':>9s} {'compile s':>10s}")
     for row in rows:
         print(

@@ -7,16 +7,11 @@ points = cell centres jittered by up to 0.1 h; cold = from λ = 0, warm = from t
 points moved by up to 1e-3 h more (a time step).
 """
 
-import json
-import os
-import pathlib
-import platform
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks._timing import timed
+from benchmarks.harness import load_average, parser, timed, write_results
 from otmjax.layouts import axis, rectangle
 from otmjax.lme import cutoff_radius, lme_shape_functions
 from otmjax.neighbors import CellGrid, check
@@ -24,7 +19,6 @@ from otmjax.neighbors import CellGrid, check
 SIZES = (10**2, 10**3, 10**4, 10**5)
 REPEATS = 9
 GAMMA = 1.8
-RESULTS = pathlib.Path(__file__).parent / "results" / "neighbors.json"
 
 
 def _timed(fn, *args):
@@ -63,22 +57,21 @@ def bench(n_points: int) -> dict:
     }
 
 
-def main() -> list[dict]:
+def main(argv=None) -> list[dict]:
+    parser(__doc__).parse_args(argv)
     jax.config.update("jax_enable_x64", True)
-    load_before = os.getloadavg()[0]
+    load_before = load_average()[0]
     rows = [bench(n) for n in SIZES]
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    meta = {"device": str(jax.devices()[0]), "machine": platform.processor() or platform.machine(),
-            "jax": jax.__version__, "dtype": "float64", "gamma": GAMMA, "repeats": REPEATS,
-            "load_average": [load_before, os.getloadavg()[0]]}  # other work on the machine inflates times
-    RESULTS.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2) + "\n")
+    meta = {"dtype": "float64", "gamma": GAMMA, "repeats": REPEATS,
+            "load_average": [load_before, load_average()[0]]}  # other work on the machine inflates times
+    path = write_results("neighbors", {"meta": meta, "rows": rows})
     print(f"{'points':>8} {'K':>3} {'search µs/pt':>13} {'compile s':>9} {'LME cold µs/pt':>15} {'it':>3}"
           f" {'LME warm µs/pt':>15} {'it':>3} {'compile s':>9}")
     for r in rows:
         print(f"{r['points']:>8} {r['capacity']:>3} {r['neighbors_us_per_point']:>13.3f} "
               f"{r['neighbors_compile_s']:>9.2f} {r['lme_cold_us_per_point']:>15.3f} {r['lme_cold_iterations']:>3}"
               f" {r['lme_warm_us_per_point']:>15.3f} {r['lme_warm_iterations']:>3} {r['lme_compile_s']:>9.2f}")
-    print(f"written to {RESULTS}")
+    print(f"written to {path}")
     return rows
 
 

@@ -18,17 +18,16 @@ from __future__ import annotations
 import json
 import os
 import pathlib
-import platform
 import subprocess
 import sys
-import time
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
 import numpy as np
 
-RESULTS = pathlib.Path(__file__).parent / "results"
+from benchmarks.harness import RESULTS, load_average, parser, stopwatch, write_results
+
 N_STEPS = 500
 KS = np.logspace(-4, np.log10(2e-3), 8)
 TAUS = np.linspace(0.1, 1.0, 8)
@@ -69,8 +68,8 @@ def main():
 
     scene, params, batch, kwargs = setup()
     report = {"batch": len(KS) * len(TAUS), "steps": N_STEPS, "nodes": scene.n_nodes, "points": scene.n_points,
-              "machine": platform.machine(), "cpus": os.cpu_count(), "notes": __doc__}
-    report["load_average_1min_start"] = os.getloadavg()[0]
+              "notes": __doc__}
+    report["load_average_1min_start"] = load_average()[0]
 
     swept = run_sweep()
     pw_sweep = np.array(swept.pop("pw"))
@@ -88,28 +87,26 @@ def main():
     print(f"sweep, 2 host devices: compile {sharded['compile_s']:.1f} s, run {sharded['run_s']:.2f} s", flush=True)
 
     single = jax.jit(lambda k, tau0: traced_run(scene, params.replace(k=k, tau0=tau0), **kwargs).probes["z=1"]["pw"])
-    start = time.perf_counter()
+    clock = stopwatch()  # one-shot timings: the whole loop of 64 calls, not a median
     compiled = single.lower(jnp.asarray(KS[0]), jnp.asarray(TAUS[0])).compile()
-    compile_s = time.perf_counter() - start
-    start = time.perf_counter()
+    compile_s = clock()
+    clock = stopwatch()
     pw_loop = np.array([jax.block_until_ready(compiled(m.k, m.tau0)) for m in members(batch)])
-    report["loop_jitted"] = {"compile_s": compile_s, "run_s": time.perf_counter() - start}
+    report["loop_jitted"] = {"compile_s": compile_s, "run_s": clock()}
     report["loop_jitted_max_abs_diff_pa"] = float(np.max(np.abs(pw_loop - pw_sweep)))
     print(f"loop of a jitted run: compile {compile_s:.1f} s, run {report['loop_jitted']['run_s']:.2f} s", flush=True)
 
-    start = time.perf_counter()
+    total = stopwatch()
     times = []
     for m in members(batch):
-        t0 = time.perf_counter()
+        clock = stopwatch()
         jax.block_until_ready(otmjax.simulate(scene, m, snapshot_times=(), **kwargs).probes["z=1"]["pw"])
-        times.append(time.perf_counter() - t0)
-    report["loop_simulate"] = {"total_s": time.perf_counter() - start, "first_s": times[0],
+        times.append(clock())
+    report["loop_simulate"] = {"total_s": total(), "first_s": times[0],
                                "median_s": float(np.median(times[1:]))}
     print(f"loop of simulate: {report['loop_simulate']['total_s']:.1f} s (first {times[0]:.1f} s, then median "
           f"{report['loop_simulate']['median_s']:.2f} s)", flush=True)
-    report["load_average_1min_end"] = os.getloadavg()[0]
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "sweep.json").write_text(json.dumps(report, indent=1))
+    write_results("sweep", report)
     _plot(report)
 
 
@@ -134,7 +131,10 @@ def _plot(report):
 
 
 if __name__ == "__main__":
-    if "--sharded" in sys.argv:
-        print(json.dumps(run_sweep()))
+    ap = parser(__doc__)
+    ap.add_argument("--sharded", action="store_true",
+                    help="child process: the sweep on the devices XLA_FLAGS gives, printed as a JSON line")
+    if ap.parse_args().sharded:
+        print(json.dumps(run_sweep()))  # the child's answer to its parent, on stdout
     else:
         main()

@@ -7,15 +7,11 @@ against XLA fusing the step into the reductions, cost 70 us a step on its own: i
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
-import time
-
 import jax
 import numpy as np
 
-from benchmarks.scaling import OUT, block
+from benchmarks.harness import parser, wall, write_results
+from benchmarks.scaling import block
 
 
 def _chunk(variant: str):
@@ -53,29 +49,25 @@ def measure(n_side: int, repeats: int) -> dict:
         times = {v: [] for v in fns}
         for _ in range(repeats):  # alternated: the machine's drift hits every variant alike
             for v, f in fns.items():
-                t0 = time.perf_counter()
-                jax.block_until_ready(f(integ, model, params, state, 1e-5, steps))
-                times[v].append(time.perf_counter() - t0)
+                times[v].append(wall(f, integ, model, params, state, 1e-5, steps, repeats=1))
         base = np.array(times["without"])
         rows[label] = {"points": scene.n_points, "steps": steps,
                        **{f"{v} us/pt-step": float(np.median(t)) / (steps * scene.n_points) * 1e6 for v, t in times.items()},
                        **{f"{v} / without (median, IQR)": [float(np.median(np.array(t) / base)),
                                                            *np.percentile(np.array(t) / base, [25, 75]).tolist()]
                           for v, t in times.items() if v != "without"}}
-        print(label, json.dumps(rows[label]), flush=True)
+        print(label, rows[label], flush=True)
     return rows
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__)
     ap.add_argument("--points", type=int, default=6400)
     ap.add_argument("--repeats", type=int, default=15)
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     rows = measure(round(np.sqrt(args.points)), args.repeats)
-    OUT.mkdir(exist_ok=True)
-    meta = {"machine": f"{os.cpu_count()} cores, CPU", "repeats": args.repeats, "load_average": os.getloadavg()[0]}
-    (OUT / "checks_cost.json").write_text(json.dumps({**meta, "rows": rows}, indent=1))
+    write_results("checks_cost", {"repeats": args.repeats, "rows": rows})
 
 
 if __name__ == "__main__":

@@ -11,12 +11,6 @@ Writes benchmarks/results/column_<mode>.json and a PNG beside it; prints a markd
 
 from __future__ import annotations
 
-import json
-import os
-import sys
-import time
-from pathlib import Path
-
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -24,19 +18,19 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np
 
 import otmjax
+from benchmarks.harness import RESULTS, load_average, parser, stopwatch, write_results
 from otmjax import scenes
 from otmjax.plotting import depth_profile, field_profile
 
-OUT = Path(__file__).parent / "results"
 SNAPS = (0.05, 0.5, 2.0, 7.5)
 
 
 def run_column(integrator, stabilization, tau0, cfl, t_end=7.5, **overrides):
     scene, params = scenes.get("consolidation", tau0=tau0, **overrides)
-    start = time.perf_counter()
+    clock = stopwatch()  # one run, compile included
     res = otmjax.simulate(scene, params, t_end=t_end, integrator=integrator, stabilization=stabilization,
                           dt_factor=cfl, snapshot_times=SNAPS, chunk=5000)
-    wall = time.perf_counter() - start
+    wall = clock()
     row = {"integrator": integrator, "stabilization": stabilization, "tau0": tau0, "cfl": cfl,
            "wall_s": wall, "n_steps": res.info["n_steps"], "diverged_at": res.info["diverged_at"],
            "report": res.info["report"], "snapshots": [scenes.profile_metrics(scene, params, s) for s in res.snapshots]}
@@ -152,10 +146,10 @@ def speed(repeats=3):
     ``repeats`` runs, with the issue's accuracy bars evaluated on each run."""
     scene, params = scenes.get("consolidation")
     walls = []
-    for k in range(repeats + 1):
-        start = time.perf_counter()
+    for k in range(repeats + 1):  # each run's metrics are printed, so timed one by one
+        clock = stopwatch()
         res = otmjax.simulate(scene, params, chunk=20000)
-        walls.append(time.perf_counter() - start)
+        walls.append(clock())
         m = scenes.profile_metrics(scene, params, res.snapshots[-1])
         print(f"run {k}: {walls[-1]:.2f} s ({res.info['n_steps']} steps), max/load {m['max_over_load']:.4f}, "
               f"err > 1 m {m['err_below_1m']:.3f} Pa", flush=True)
@@ -167,16 +161,19 @@ def speed(repeats=3):
 
 
 def main(argv=None):
-    mode = (argv or sys.argv[1:] or ["combos"])[0]
-    OUT.mkdir(exist_ok=True)
-    result = {"machine": f"{os.cpu_count()} cores", "load_average": os.getloadavg()[0]}
+    ap = parser(__doc__)
+    ap.add_argument("mode", nargs="?", default="combos",
+                    choices=("combos", "tau0", "terzaghi", "speed", "adaptive"))
+    mode = ap.parse_args(argv).mode
+    RESULTS.mkdir(exist_ok=True)
+    result = {"load_average": load_average()[0]}  # before the runs
     if mode == "combos":
         print(HEADER)
         result["rows"] = combos()
-        plot([r for r in result["rows"] if not r["diverged_at"]], OUT / "column_combos.png")
+        plot([r for r in result["rows"] if not r["diverged_at"]], RESULTS / "column_combos.png")
     elif mode == "tau0":
         result.update(tau0_sweep())
-        plot(result["runs"], OUT / "column_tau0.png")
+        plot(result["runs"], RESULTS / "column_tau0.png")
     elif mode == "terzaghi":
         result["rows"] = terzaghi()
     elif mode == "speed":
@@ -184,7 +181,7 @@ def main(argv=None):
     elif mode == "adaptive":
         print(HEADER)
         result["rows"] = adaptive_sweep()
-    (OUT / f"column_{mode}.json").write_text(json.dumps(result, indent=1))
+    write_results(f"column_{mode}", result)
 
 
 if __name__ == "__main__":

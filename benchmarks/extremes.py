@@ -23,10 +23,6 @@ extremes.png and extremes.md (the table).
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
-import sys
-import time
 import traceback
 from pathlib import Path
 
@@ -37,12 +33,12 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np
 
 import otmjax
+from benchmarks.harness import RESULTS, machine, parser, stopwatch, write_results
 from otmjax import analytic, scenes
 from otmjax.loads import Ramp
 from otmjax.materials import NeoHookean
 from otmjax.timestep import critical_time_step
 
-OUT = Path(__file__).parent / "results"
 PROBES = (0.0, 0.25, 0.5, 1.0, 1.5, 2.0)  # depths below the top [m]; z=2 is the impermeable base
 BASE = "z=2"
 T_RAMP = 0.01  # s: the load reaches its amplitude in 0.01 s (27 wave transits of the 2 m column)
@@ -98,7 +94,7 @@ def run_case(group, case, value, *, overrides=None, t_end=T_END, column=None, dt
     row = {"group": group, "case": case, "value": value, "overrides": {k: (v if isinstance(v, (int, float, str))
            else repr(v)) for k, v in (overrides or {}).items()}, "check_cfl": check_cfl,
            "stabilization": stabilization}
-    start = time.perf_counter()
+    clock = stopwatch()  # one run, never repeated
     try:
         sc, p = scenes.get("consolidation", **{**COLUMN, **(column or {}), **(overrides or {})})
         if scene_edit is not None:
@@ -112,13 +108,13 @@ def run_case(group, case, value, *, overrides=None, t_end=T_END, column=None, dt
                               integrator="leapfrog", stabilization=stabilization, chunk=chunk,
                               snapshot_times=snapshot_times or ())
     except ValueError as err:
-        row.update(outcome="refused", message=str(err), wall_s=time.perf_counter() - start)
+        row.update(outcome="refused", message=str(err), wall_s=clock())
         return row
     except Exception as err:  # noqa: BLE001 - anything else is a bug of the solver or this script: record it
         row.update(outcome="error", message=f"{type(err).__name__}: {err}",
-                   traceback=traceback.format_exc(limit=3), wall_s=time.perf_counter() - start)
+                   traceback=traceback.format_exc(limit=3), wall_s=clock())
         return row
-    row["wall_s"] = time.perf_counter() - start
+    row["wall_s"] = clock()
     info = res.info
     t = np.asarray(res.times)
     pw = np.stack([np.asarray(res.probes[name]["pw"]) for name, _ in sc.probes], axis=1)
@@ -381,22 +377,27 @@ def plot(rows, path):
 
 
 def main(argv=None):
-    names = list(argv if argv is not None else sys.argv[1:]) or list(GROUPS)
-    OUT.mkdir(exist_ok=True)
-    start = time.perf_counter()
+    ap = parser(__doc__)
+    ap.add_argument("groups", nargs="*", metavar="group", help=f"some of {', '.join(GROUPS)} (default: all)")
+    names = ap.parse_args(argv).groups or list(GROUPS)
+    if set(names) - set(GROUPS):
+        ap.error(f"unknown group(s) {sorted(set(names) - set(GROUPS))}: choose from {', '.join(GROUPS)}")
+    clock = stopwatch()
     rows = []
     print(HEADER, flush=True)
     for name in names:
         for row in GROUPS[name]():
             rows.append(row)
             print(table_row(row), flush=True)
-    total = time.perf_counter() - start
-    result = {"machine": f"{os.cpu_count()} cores", "load_average": os.getloadavg()[0], "total_wall_s": total,
-              "jax": jax.__version__, "column": {k: repr(v) for k, v in COLUMN.items()}, "rows": rows}
-    out = OUT if names == list(GROUPS) else Path("/tmp")  # partial runs never overwrite the results
-    (out / "extremes.json").write_text(json.dumps(result, indent=1, default=float))
-    md = [f"Total wall time {total:.0f} s (load average {result['load_average']:.1f}, {result['machine']}).", "",
-          HEADER] + [table_row(r) for r in rows]
+    total = clock()
+    meta = machine()
+    result = {"machine": meta, "total_wall_s": total, "column": {k: repr(v) for k, v in COLUMN.items()},
+              "rows": rows}
+    out = RESULTS if names == list(GROUPS) else Path("/tmp")  # partial runs never overwrite the results
+    write_results("extremes", result, directory=out)
+    load, cores = meta["load_average"][0], meta["cpu_count"]
+    summary = f"Total wall time {total:.0f} s (load average {load:.1f}, {cores} cores)."
+    md = [summary, "", HEADER] + [table_row(r) for r in rows]
     (out / "extremes.md").write_text("\n".join(md) + "\n")
     plot(rows, out / "extremes.png")
     print(f"total wall time {total:.1f} s")

@@ -10,15 +10,14 @@ records cost. Writes benchmarks/results/memory.json.
 
 from __future__ import annotations
 
-import argparse
 import json
-import platform
 import subprocess
 import sys
-from pathlib import Path
 
-RESULTS = Path(__file__).parent / "results"
+from benchmarks.harness import parser, write_results
 
+# The child, one fresh process per case (argv: steps, record_every); its one-shot timing and its JSON line
+# on stdout are its answer to the parent.
 CASE = """
 import json, resource, sys, time
 import jax
@@ -42,7 +41,7 @@ print(json.dumps({"steps": steps, "record_every": every, "records": int(res.time
 def main(argv=None):
     from otmjax.cli import MAX_RECORDS
 
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = parser(__doc__)
     p.add_argument("--steps", type=int, nargs="*", default=[10**5, 10**6])
     args = p.parse_args(argv)
     rows = []
@@ -56,9 +55,7 @@ def main(argv=None):
             print(f"{steps:>9,} steps  record_every {every:>4}  {row['records']:>9,} records  "
                   f"peak RSS {row['peak_rss_mib']:7.1f} MiB  growth {row['growth_mib']:6.1f} MiB  "
                   f"{row['wall_s']:6.1f} s", flush=True)
-    RESULTS.mkdir(exist_ok=True)
-    meta = {"machine": platform.platform(), "processor": platform.processor(), "python": platform.python_version()}
-    (RESULTS / "memory.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+    write_results("memory", {"machine": {"x64": True}, "rows": rows})  # x64: the children's (CASE)
 
 
 if __name__ == "__main__":

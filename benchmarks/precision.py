@@ -12,9 +12,6 @@ benchmarks/results/precision.json and prints a markdown table.
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
 import subprocess
 import sys
 import tempfile
@@ -22,8 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-RESULTS = Path(__file__).parent / "results"
+from benchmarks.harness import parser, write_results
 
+# The child, one fresh process per run (argv: scene, dtype, output .npz): one simulate call as a user makes
+# it, set-up and compile included, so its wall time is one-shot, not a median of repeats.
 RUN = """
 import sys, time, numpy as np, jax
 name, dtype, out = sys.argv[1:4]
@@ -64,7 +63,7 @@ def compare(name: str, folder: Path) -> dict:
 def main(argv=None):
     from otmjax.scenes import names
 
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = parser(__doc__)
     p.add_argument("--scenes", default=",".join(names()))
     args = p.parse_args(argv)
     rows = []
@@ -78,9 +77,7 @@ def main(argv=None):
             print(f"| {name} | {r['n_steps']:,} | {over_load} | {r['over_max_pw64']:.2e} | "
                   f"{r['final_t64']:.6g} / {r['final_t32']:.6g} | {r['wall64_s']:.1f} / {r['wall32_s']:.1f} | "
                   f"{r['speed_ratio_32_over_64']:.2f} |", flush=True)
-    RESULTS.mkdir(exist_ok=True)
-    meta = {"machine": f"{os.cpu_count()} cores, CPU", "load_average_after": os.getloadavg()[0]}
-    (RESULTS / "precision.json").write_text(json.dumps({**meta, "rows": rows}, indent=1))
+    write_results("precision", {"machine": {"x64": None}, "rows": rows})  # x64: each run sets its own (RUN)
 
 
 if __name__ == "__main__":

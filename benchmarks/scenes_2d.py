@@ -10,10 +10,6 @@ Writes benchmarks/figures/<scene>_*.png and benchmarks/results/scenes_2d_<mode>.
 
 from __future__ import annotations
 
-import json
-import os
-import sys
-import time
 from pathlib import Path
 
 import jax
@@ -23,14 +19,24 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np
 
 import otmjax
+from benchmarks.harness import load_average, parser, stopwatch, write_results
 from otmjax import scenes
 from otmjax.analytic import oscillation_measure
-from otmjax.plotting import _pyplot, depth_profile, draw_points
+from otmjax.plotting import depth_profile, draw_points
 from otmjax.scenes.wave_pulse import fast_wave_arrival
 
-ROOT = Path(__file__).parent
-FIGURES, RESULTS = ROOT / "figures", ROOT / "results"
+FIGURES = Path(__file__).parent / "figures"
 SHORT = {"leapfrog": "LF", "predictor-corrector": "PC"}
+
+
+def _pyplot():
+    """pyplot on the Agg backend (figures to files, no display)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 
 def _label(info, tau0=None):
@@ -50,9 +56,9 @@ def _summary(res, wall):
 
 
 def _run(scene, params, **kw):
-    start = time.perf_counter()
+    clock = stopwatch()  # one run, compile included
     res = otmjax.simulate(scene, params, chunk=kw.pop("chunk", 1000), **kw)
-    return res, time.perf_counter() - start
+    return res, clock()
 
 
 # ---------------------------------------------------------------------------------------------- footing
@@ -225,7 +231,7 @@ def run_with_reactions(scene, params, *, t_end, segment, stabilization, dt, inte
     ends = tuple(k * segment for k in range(1, round(t_end / segment) + 1))
     save = otmjax.SaveAt(times=tuple(sorted(set(scene.snapshot_times) | set(ends))), every=every,
                          fn=otmjax.reaction_force)
-    start = time.perf_counter()
+    clock = stopwatch()  # one run, compile included
     res = otmjax.simulate(scene, params, t_end=t_end, dt=dt, integrator=integrator, stabilization=stabilization,
                           chunk=500, saveat=save)
     times, force = np.asarray(res.times), np.asarray(res.saved)
@@ -233,7 +239,7 @@ def run_with_reactions(scene, params, *, t_end, segment, stabilization, dt, inte
     reactions = np.column_stack([times, force])[on_cadence]  # a diverged run's last record is off the cadence
     for row in reactions:
         print(f"  t = {row[0]:.3f} s, reaction = {row[1:].tolist()} N/m", flush=True)
-    return times, res.probes, res.snapshots, reactions, res.info, time.perf_counter() - start
+    return times, res.probes, res.snapshots, reactions, res.info, clock()
 
 
 CUT_RUNS = (("leapfrog", "projection"), ("leapfrog", "none"), ("predictor-corrector", "none"),
@@ -311,15 +317,15 @@ def _diverged(row):
 
 
 def main(argv=None):
-    mode = (argv or sys.argv[1:] or ["footing"])[0]
+    ap = parser(__doc__)
+    ap.add_argument("mode", nargs="?", default="footing", choices=("footing", "pulse", "cut"))
+    mode = ap.parse_args(argv).mode
     FIGURES.mkdir(exist_ok=True)
-    RESULTS.mkdir(exist_ok=True)
-    start = time.perf_counter()
-    result = {"machine": f"{os.cpu_count()} cores", "load_average_start": os.getloadavg()[0]}
+    clock = stopwatch()
+    result = {"load_average_start": load_average()[0]}  # machine()'s load average is the one at the end
     result |= {"footing": footing, "pulse": pulse, "cut": cut}[mode]()
-    result["load_average_end"] = os.getloadavg()[0]
-    result["total_wall_s"] = time.perf_counter() - start
-    (RESULTS / f"scenes_2d_{mode}.json").write_text(json.dumps(result, indent=1))
+    result["total_wall_s"] = clock()
+    write_results(f"scenes_2d_{mode}", result)
 
 
 if __name__ == "__main__":

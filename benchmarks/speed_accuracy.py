@@ -11,7 +11,7 @@ is the analytic ramp solution). Knobs are varied one at a time from a base (leap
 spacing 0.125 m, dt_factor 0.8, float64, LME γ 1.8, re-map every step), plus a few combinations.
 
 Per configuration: one warm-up ``simulate`` call, then the median of ``--repeats`` (default 3) identical
-calls timed with time.perf_counter around the call ("wall"); ``info["wall_time_s"]`` (the time-stepping
+calls timed around the call ("wall", ``harness.stopwatch``); ``info["wall_time_s"]`` (the time-stepping
 loop alone) is kept as "loop", µs per step = median loop / n_steps, set-up = median(wall − loop) (host
 work before the loop: model, shape functions, time-step bounds), compile = first wall − median wall.
 XLA compilations are counted per call (jax.monitoring) to show what a repeated call recompiles.
@@ -23,11 +23,7 @@ Writes benchmarks/results/speed_accuracy.{json,png,md}; prints the markdown tabl
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
-import platform
-import time
 from pathlib import Path
 
 import jax
@@ -38,10 +34,10 @@ import jax.numpy as jnp
 import numpy as np
 
 import otmjax
+from benchmarks.harness import RESULTS, load_average, machine, parser, stopwatch, write_results
 from otmjax import scenes
 from otmjax.plotting import depth_profile
 
-OUT = Path(__file__).parent / "results"
 HEIGHT = 2.5
 CHUNK = 5000
 BASE = {
@@ -165,9 +161,9 @@ def measure(cfg, repeats) -> dict:
     calls, res, first_pw = [], None, None
     for i in range(1 + repeats):
         n0, s0 = _COMPILES["n"], _COMPILES["s"]
-        t0 = time.perf_counter()
+        clock = stopwatch()  # each call timed: its compile count and loop time go with it
         res = otmjax.simulate(sc, p, **kw)
-        wall = time.perf_counter() - t0
+        wall = clock()
         calls.append(
             {
                 "wall_s": wall,
@@ -642,7 +638,7 @@ def _source_version() -> dict:
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__)
     ap.add_argument(
         "--only",
         default="",
@@ -650,7 +646,7 @@ def main(argv=None):
         "remap_every, scheme, combo); default all",
     )
     ap.add_argument("--repeats", type=int, default=3, help="timed calls after the warm-up (default 3)")
-    ap.add_argument("--out", default=str(OUT), help="output folder (default benchmarks/results)")
+    ap.add_argument("--out", default=str(RESULTS), help="output folder (default benchmarks/results)")
     ap.add_argument(
         "--from-json",
         action="store_true",
@@ -664,23 +660,18 @@ def main(argv=None):
         result = json.loads((out / "speed_accuracy.json").read_text())
         report(result, _rows_from_json(result), out)
         return
-    start = time.perf_counter()
-    machine = {
-        "cpu_count": os.cpu_count(),
-        "platform": platform.platform(),
-        "processor": platform.processor(),
-        "python": platform.python_version(),
-        "jax": jax.__version__,
+    since_start = stopwatch()
+    extra = {  # what harness.machine() lacks (cpu, cpu_count, platform, python, jax, ... come from it)
         "numpy": np.__version__,
         "devices": [str(d) for d in jax.devices()],
-        "load_average_start": os.getloadavg(),
+        "load_average_start": load_average(),
     }
 
     # Process cold start (JAX's own first-use costs) on a tiny run, so that it is not billed to the base.
-    t0 = time.perf_counter()
+    clock = stopwatch()
     sc, p = scenes.get("terzaghi", height=HEIGHT, spacing=0.5)
     otmjax.simulate(sc, p, t_end=0.01, chunk=CHUNK)
-    machine["process_cold_start_s"] = time.perf_counter() - t0
+    extra["process_cold_start_s"] = clock()
 
     plan = [("base", None, BASE)]
     for knob, _, values in SWEEPS:
@@ -698,8 +689,8 @@ def main(argv=None):
             print(
                 f"{knob}={value!r}: rel_l2 {m['rel_l2']}, wall {m['wall_s']:.2f} s, loop {m['loop_s']:.2f} s, "
                 f"{m['us_per_step'] or float('nan'):.0f} µs/step, compile {m['compile_s']}, n_steps {m['n_steps']}, "
-                f"xla compiles {[c['xla_compiles'] for c in m['calls']]}, load {os.getloadavg()[0]:.1f}, "
-                f"{m['report'] or ''} [{time.perf_counter() - start:.0f} s]",
+                f"xla compiles {[c['xla_compiles'] for c in m['calls']]}, load {load_average()[0]:.1f}, "
+                f"{m['report'] or ''} [{since_start():.0f} s]",
                 flush=True,
             )
         if knob == "base":
@@ -742,9 +733,9 @@ def main(argv=None):
             else None
         )
     conv = convergence(rows)
-    total = time.perf_counter() - start
-    machine["load_average_end"] = os.getloadavg()
-    machine["source"] = _source_version()
+    total = since_start()
+    extra["load_average_end"] = load_average()
+    extra["source"] = _source_version()
     f32 = next((r for r in rows if r["knob"] == "dtype" and r["value"] == "float32"), None)
     compile_check = {
         "first_call_xla_compiles": base["calls"][0]["xla_compiles"],
@@ -756,7 +747,7 @@ def main(argv=None):
         "all_repeats_identical": all(r["repeat_identical"] for r in runs.values()),
     }
     result = {
-        "machine": machine,
+        "machine": machine() | extra,
         "height": HEIGHT,
         "base": BASE,
         "chunk": CHUNK,
@@ -774,7 +765,7 @@ def main(argv=None):
         },
         "rows": [{k: v for k, v in r.items() if k != "cfg"} for r in rows],
     }
-    (out / "speed_accuracy.json").write_text(json.dumps(result, indent=1, default=str))
+    write_results("speed_accuracy", result, directory=out)
     report(result, rows, out)
 
 
