@@ -32,7 +32,9 @@ class Confidence(eqx.Module):
     ``standard_errors[name]``: in the field's units (for a log-space field value × σ_θ, the delta method);
     ``intervals[name] = (low, high)`` at ``level`` (normal quantile; in θ, so a log-space field's interval
     is value × exp(± z σ_θ)); ``correlation (p, p)``; ``eigenvalues`` / ``eigenvectors`` of JᵀJ (ascending:
-    the first column is the combination of the θ the data determine worst); ``residual_variance`` s² and
+    the first column is the combination of the θ the data determine worst; a field in a direction whose
+    eigenvalue is zero to round-off gets σ = ∞ and an unbounded interval, not the pseudo-inverse's ± 0);
+    ``residual_variance`` s² and
     ``dof`` n − p; ``report``: the same in words.
     """
 
@@ -59,20 +61,31 @@ def confidence(coords, theta, r, jac, noise_given: bool, level: float = 0.95) ->
     jtj = jac.T @ jac
     eigenvalues, eigenvectors = np.linalg.eigh(jtj)
     cov = np.linalg.pinv(jtj) * (1.0 if noise_given else s2)
+    # a direction the data do not inform (an eigenvalue at round-off of the largest) has no finite variance:
+    # the pseudo-inverse would report it as known exactly (± 0); each field it involves gets σ = ∞
+    null = eigenvalues <= 1e-12 * max(float(eigenvalues[-1]), 1e-300)
+    undetermined = np.any(np.abs(eigenvectors[:, null]) > 1e-6, axis=1) if np.any(null) else np.zeros(p, bool)
+    cov[undetermined, :] = cov[:, undetermined] = np.inf
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    corr = cov / np.outer(sd, sd) if np.all(sd > 0) else np.full((p, p), np.nan)
+    with np.errstate(invalid="ignore"):
+        corr = cov / np.outer(sd, sd) if np.all(sd > 0) else np.full((p, p), np.nan)
+    corr[undetermined, :] = corr[:, undetermined] = np.nan
     z = statistics.NormalDist().inv_cdf(0.5 + level / 2)
     names = coords.names
     values = np.array([float(coords.value(jnp.asarray(theta), j)) for j in range(p)])
     errors, intervals = {}, {}
     for j, name in enumerate(names):
-        if coords.log[j]:
+        if undetermined[j]:
+            errors[name] = math.inf
+            intervals[name] = (0.0 if coords.log[j] else -math.inf, math.inf)
+        elif coords.log[j]:
             errors[name] = values[j] * sd[j]
             intervals[name] = (values[j] * math.exp(-z * sd[j]), values[j] * math.exp(z * sd[j]))
         else:
             errors[name] = coords.scale[j] * sd[j]
             intervals[name] = (values[j] - z * errors[name], values[j] + z * errors[name])
-    lines = [f"{name} = {values[j]:.6g} ± {errors[name]:.3g} (1σ), {100 * level:g} % interval "
+    lines = [f"{name} = {values[j]:.6g}: not determined by these data (no finite interval)" if undetermined[j] else
+             f"{name} = {values[j]:.6g} ± {errors[name]:.3g} (1σ), {100 * level:g} % interval "
              f"[{intervals[name][0]:.6g}, {intervals[name][1]:.6g}]" for j, name in enumerate(names)]
     for i in range(p):
         for j in range(i + 1, p):

@@ -44,6 +44,20 @@ def test_confidence_is_the_textbook_straight_line_fit():
     assert "worst-determined combination" in one.report
 
 
+def test_a_field_the_data_do_not_inform_has_no_finite_interval():
+    # Reference: a model whose second field does not enter it (a zero Jacobian column, as τ0 in a run
+    # without stabilization). Its variance is infinite, not the pseudo-inverse's 0 (measured before this
+    # check: "tau0 = 0.3 ± 0 (1σ)"); the first field's is the one-field fit's, 1/Σx².
+    x = np.linspace(1.0, 2.0, 10)
+    jac = np.column_stack([x, np.zeros_like(x)])
+    coords = _Coordinates.build(Params(k=1e-3, tau0=0.3), ("k", "tau0"), None, None)  # both log-space
+    conf = confidence(coords, np.log([1e-3, 0.3]), 0.01 * np.ones_like(x), jac, noise_given=True)
+    assert conf.standard_errors["tau0"] == np.inf and conf.intervals["tau0"] == (0.0, np.inf)
+    assert conf.standard_errors["k"] == pytest.approx(1e-3 / np.sqrt(np.sum(x**2)), rel=1e-12)
+    assert np.isnan(conf.correlation[0, 1])
+    assert "tau0 = 0.3: not determined by these data" in conf.report and "not identifiable" in conf.report
+
+
 @pytest.fixture(scope="module")
 def column():
     from test_calibrate import DT, SCENE, T_END, TRUE
