@@ -177,7 +177,12 @@ def _run_batched(fn, leaves: dict, size: int, devices):
     compiled = jax.jit(jax.vmap(fn)).lower(leaves).compile()
     middle = time.perf_counter()
     out = jax.block_until_ready(compiled(leaves))
-    timing = {"devices": len(devices), "compile_s": middle - start, "run_s": time.perf_counter() - middle}
+    if jax.process_count() > 1:  # jax.distributed: each process ran its devices' shard; every one gets all
+        from jax.experimental import multihost_utils
+
+        out = multihost_utils.process_allgather(out, tiled=True)
+    timing = {"devices": len(devices), "processes": jax.process_count(), "compile_s": middle - start,
+              "run_s": time.perf_counter() - middle}
     return (jax.tree_util.tree_map(lambda x: x[:size], out) if pad else out), timing
 
 
