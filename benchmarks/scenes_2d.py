@@ -22,21 +22,11 @@ import otmjax
 from benchmarks.harness import load_average, parser, stopwatch, write_results
 from otmjax import scenes
 from otmjax.analytic import oscillation_measure
-from otmjax.plotting import depth_profile, draw_points
+from otmjax.plotting import depth_profile, draw_points, pyplot
 from otmjax.scenes.wave_pulse import fast_wave_arrival
 
 FIGURES = Path(__file__).parent / "figures"
 SHORT = {"leapfrog": "LF", "predictor-corrector": "PC"}
-
-
-def _pyplot():
-    """pyplot on the Agg backend (figures to files, no display)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _label(info, tau0=None):
@@ -110,7 +100,7 @@ def footing():
 
 
 def _footing_figures(scene, params, runs):
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 6.5))
     for key, style in zip(SHOWN, ("o-", "s-", "^:", "v:", "x", "d--")):
         res = runs[key]
@@ -184,7 +174,7 @@ def pulse():
 
 
 def _pulse_figures(runs):
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.3))
     for (scene, params, res, row), colour in zip(runs, ("C0", "C1", "C2")):
         t = np.asarray(res.times) * 1e3
@@ -274,7 +264,7 @@ def cut(t_end=10.0, segment=1.0):
 
 
 def _cut_figures(runs):
-    plt = _pyplot()
+    plt = pyplot()
     times = (1.0, 2.0, 5.0, 10.0)
     mapped = [run for run in runs if run[2]]  # runs with a finite snapshot to draw
     fig, axes = plt.subplots(len(mapped), len(times) + 1, figsize=(4.4 * (len(times) + 1), 4 * len(mapped)),

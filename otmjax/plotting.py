@@ -44,7 +44,7 @@ def run_status(info) -> str:
 def plot_profile(path, scene, params, result, *, reference=None, title=None):
     """The pw field along depth at the last snapshot (line), the nodal LME coefficients (faint markers,
     labelled as such) and ``reference(depth, t)`` (e.g. Terzaghi) if given."""
-    plt = _pyplot()
+    plt = pyplot()
     snap = last_finite(result)
     depth, pw = field_profile(scene, params, snap)
     node_depth, coeff = depth_profile(scene, snap)
@@ -68,7 +68,8 @@ def plot_profile(path, scene, params, result, *, reference=None, title=None):
     plt.close(fig)
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib.pyplot on the Agg backend: figures to files, no display needed."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -127,7 +128,7 @@ def draw_histories(ax, result, quantity="pw", component=None, *, label_prefix=""
 
 def plot_points(path, result, field="points_pw", *, title=None, label=None):
     """A coloured map of a material-point field at the last finite snapshot, to ``path``."""
-    plt = _pyplot()
+    plt = pyplot()
     snap = last_finite(result)
     fig, ax = plt.subplots(figsize=(6, 5))
     draw_points(ax, snap, field, label=label)
@@ -141,7 +142,7 @@ def plot_overview(path, scene, result, *, title=None):
     """pw at the nodes and, where the run yielded, εᵖ at the points (last finite snapshot), and the probes'
     pw histories. pw is drawn at the nodes because that is where the equal-order checkerboard lives: the
     LME interpolation to the points averages it out."""
-    plt = _pyplot()
+    plt = pyplot()
     snap = last_finite(result)
     fields = ["nodes_pw"] + (["points_eps_p"] if np.any(np.asarray(snap["points_eps_p"]) > 0) else [])
     fig, axes = plt.subplots(1, len(fields) + 1, figsize=(5.2 * (len(fields) + 1), 4.6))

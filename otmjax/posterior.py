@@ -54,11 +54,9 @@ class Posterior(eqx.Module):
 
 
 def check_prior(prior, fit, coords) -> dict:
-    """The priors as ``{name: (kind, a, b)}``, refused with the field, the value and what is valid."""
-    prior = dict(prior or {})
-    unknown = sorted(set(prior) - set(fit))
-    if unknown:
-        raise ValueError(f"prior given for {unknown}, which are not fitted (fit = {list(fit)})")
+    """The priors of fitted fields as ``{name: (kind, a, b)}``, refused with the field, the value and what is
+    valid."""
+    prior = dict(prior or {})  # its names were checked against ``fit`` before the bounds took its uniforms
     for j, name in enumerate(fit):
         if name not in prior:
             continue
