@@ -193,17 +193,7 @@ def calibrate(
     unknown = sorted(set(weights or {}) - set(observed))
     if unknown:
         raise ValueError(f"weights name series {unknown} that are not in data (its series: {sorted(observed)})")
-    kwargs = dict(sim_kwargs or {})
-    last = max(float(t[-1]) for t in t_data.values())
-    kwargs.setdefault("t_end", last)
-    if last > kwargs["t_end"] * (1 + 1e-9):
-        raise ValueError(f"data extend to t = {last:.6g} s, past the run's t_end = {kwargs['t_end']:.6g} s")
-    moves_cfl = sorted(name for name in fit if split_name(name)[0] in CFL_FIELDS)
-    if "dt" not in kwargs and moves_cfl:
-        raise ValueError(f"fitting {moves_cfl} moves the CFL bound: pass "
-                         f"sim_kwargs={{'dt': ...}} (the bound at the start is {critical_time_step(scene, params):.4g} s)")
-    coords = _Coordinates.build(params, fit, log_space, bounds)
-    kwargs["dt"] = time_step(scene, [params, coords.upper_params(params)], kwargs)  # concrete, before the jit
+    kwargs, coords = run_setup(scene, params, fit, t_data, sim_kwargs, log_space, bounds)
     if method != "adam":
         return leastsquares.fit(scene, params, coords, observed, t_data, kwargs, weights=weights, noise=noise,
                                 method=method, steps=steps, tol=tol, level=level, robust=robust)
@@ -234,6 +224,24 @@ def calibrate(
             "wall_time_s": wall, "log_space": coords.log_names}
     return CalibrationResult(coords.params(params, jnp.asarray(best_theta)), losses, np.array(trace["norms"]),
                              history, trace["best_predicted"], trace["start_predicted"], fit, trace["report"], info)
+
+
+def run_setup(scene, params, fit, t_data, sim_kwargs, log_space, bounds):
+    """(simulate's keyword arguments, ``_Coordinates``) of a fit: t_end defaults to the last data time (data
+    past it refused), fitting a field the CFL bound depends on needs ``dt``, and dt is chosen concretely,
+    before the jit, at the start and at the fitted fields' upper bounds."""
+    kwargs = dict(sim_kwargs or {})
+    last = max(float(t[-1]) for t in t_data.values())
+    kwargs.setdefault("t_end", last)
+    if last > kwargs["t_end"] * (1 + 1e-9):
+        raise ValueError(f"data extend to t = {last:.6g} s, past the run's t_end = {kwargs['t_end']:.6g} s")
+    moves_cfl = sorted(name for name in fit if split_name(name)[0] in CFL_FIELDS)
+    if "dt" not in kwargs and moves_cfl:
+        raise ValueError(f"fitting {moves_cfl} moves the CFL bound: pass "
+                         f"sim_kwargs={{'dt': ...}} (the bound at the start is {critical_time_step(scene, params):.4g} s)")
+    coords = _Coordinates.build(params, fit, log_space, bounds)
+    kwargs["dt"] = time_step(scene, [params, coords.upper_params(params)], kwargs)
+    return kwargs, coords
 
 
 def _descend(iterate, coords, optimizer, steps, tol, dt) -> dict:

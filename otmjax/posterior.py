@@ -145,7 +145,7 @@ def sample_posterior(scene, params, data: Mapping, *, fit=("k",), noise: Mapping
     except ImportError:
         raise ImportError("sample_posterior needs blackjax: pip install 'otmjax[bayes]' (or pip install blackjax)") from None
     from . import leastsquares
-    from .calibrate import _check_data, _check_fit, _Coordinates, interpolate_history, series, time_step
+    from .calibrate import _check_data, _check_fit, interpolate_history, run_setup, series
     from .sweep import traced_run
 
     fit = (fit,) if isinstance(fit, str) else tuple(fit)
@@ -160,8 +160,6 @@ def sample_posterior(scene, params, data: Mapping, *, fit=("k",), noise: Mapping
             raise ValueError(f"{n_} = {v!r} must be an integer ≥ {1 if n_ == 'samples' else 0}")
     if not 0 < level < 1:
         raise ValueError(f"level = {level!r} must be in (0, 1)")
-    kwargs = dict(sim_kwargs or {})
-    kwargs.setdefault("t_end", max(float(t[-1]) for t in t_data.values()))
     unknown = sorted(set(prior or {}) - set(fit))
     if unknown:
         raise ValueError(f"prior given for {unknown}, which are not fitted (fit = {list(fit)})")
@@ -169,9 +167,8 @@ def sample_posterior(scene, params, data: Mapping, *, fit=("k",), noise: Mapping
     for name, spec in dict(prior or {}).items():  # a uniform prior bounds its field (samples stay inside)
         if isinstance(spec, tuple | list) and len(spec) == 3 and spec[0] == "uniform" and name not in bounds:
             bounds[name] = (spec[1], spec[2])
-    coords = _Coordinates.build(params, fit, log_space, bounds)
+    kwargs, coords = run_setup(scene, params, fit, t_data, sim_kwargs, log_space, bounds)
     prior = check_prior(prior, fit, coords)
-    kwargs["dt"] = time_step(scene, [params, coords.upper_params(params)], kwargs)
     sigma = {n: float(noise[n]) for n in names}
     to_theta = _Unbounded(tuple(float(x) for x in np.asarray(coords.low)), tuple(float(x) for x in np.asarray(coords.high)))
 
@@ -202,11 +199,11 @@ def sample_posterior(scene, params, data: Mapping, *, fit=("k",), noise: Mapping
         return draws, tuned["step_size"], jnp.sum(warm_info.info.num_integration_steps)
 
     start = time.perf_counter()
-    (u, accept, divergent, n_int), step_size, warm_steps = run(jax.random.PRNGKey(seed), to_theta.u(coords.start))
-    u = np.asarray(u)
+    (u, accept, divergent, n_int), step_size, warm_steps = jax.block_until_ready(
+        run(jax.random.PRNGKey(seed), to_theta.u(coords.start)))
     wall = time.perf_counter() - start
-    theta = np.stack([np.asarray(to_theta.theta(jnp.asarray(row))[0]) for row in u])
-    draws = {name: np.array([float(coords.value(jnp.asarray(t), j)) for t in theta]) for j, name in enumerate(fit)}
+    theta = jax.vmap(lambda row: to_theta.theta(row)[0])(jnp.asarray(u)).T  # (p, samples)
+    draws = {name: np.asarray(coords.value(theta, j)) for j, name in enumerate(fit)}
     q = (0.5 - level / 2, 0.5 + level / 2)
     stats = {name: (float(np.mean(x)), float(np.std(x, ddof=1)) if x.size > 1 else 0.0, float(np.median(x)),
                     tuple(float(v) for v in np.quantile(x, q))) for name, x in draws.items()}
