@@ -199,7 +199,7 @@ def simulate(
             is refused before the first step unless ``check_cfl=False``. The step is adjusted down so
             that a whole number of steps ends exactly at t_end.
         integrator: "leapfrog" (default, stable undrained) or "predictor-corrector" (the paper's), or an
-            integrator object. stabilization: "adaptive" (default), "projection", "stable-pairing", "dme", "none".
+            integrator object. stabilization: "adaptive" (default), "local", "projection", "stable-pairing", "dme", "none".
         saveat: ``SaveAt(times, every, fn)``: snapshot times, record cadence and a function of the state
             recorded beside the probes (``Result.saved``); ``snapshot_times`` and ``record_every`` are
             shorthands for its first two.

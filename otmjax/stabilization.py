@@ -32,12 +32,22 @@ Each strategy changes two coefficients of the discrete mass balance, with α = �
   that of the projection (the harness linearizes with W = 1). Tried and rejected: a per-point weight
   (unstable: the wide term is not symmetric when α jumps between points) and a nodal-extremum sensor
   (LME stencils tie within a row, so it only saw cross-row asymmetry).
+- ``local`` (ours): the adaptive projection in local form (``local_flux``): a flux that penalizes the
+  pw gradient's deviation from its average over each node's support, weighted per node. It dissipates
+  for any weights (symmetric, negative semi-definite: ``tests/test_stabilization.py``), so the adaptive W
+  is one per region (``region_weights``; a scene without regions gets the global W) and the τ0 window at
+  CFL 0.8 is τ0 ≤ 1 instead of 0.5 (beyond, the α-Laplacian's diffusion bound limits dt, and at the dt
+  ``simulate`` chooses it is stable up to τ0 = 8, the largest tried). It reads pw only, not ü. On one
+  region it gives the adaptive one's numbers (column, vertical cut: within 3 % of its field error) for
+  two more passes over the stencil (+5 % per step re-mapped, +25 % without, measured at 6,400 points).
 """
 
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from . import kernels
 from .analytic import p_wave_speed
@@ -52,14 +62,17 @@ class Stabilization(eqx.Module):
     projection: bool = eqx.field(static=True)  # add +αρ div(pressure part of ü) to the source
     # > 0: scale α by dynamic_weight(..., q0=sensor_q0) (the adaptive strategy); 0: α always fully on
     sensor_q0: float = eqx.field(static=True, default=0.0)
+    # the projection in local form (``local_flux``): pressure only, dissipative for any nodal weights, so
+    # the adaptive weight may be one per region (``region_weights``) instead of one for the scene
+    local: bool = eqx.field(static=True, default=False)
 
     @property
     def uses_alpha(self) -> bool:
-        return bool(self.lap_sign or self.acc_sign or self.projection)
+        return bool(self.lap_sign or self.acc_sign or self.projection or self.local)
 
     def fully_on(self) -> Stabilization:
-        """The same terms with W = 1: the linear operator whose stability bounds the adaptive one."""
-        return Stabilization(self.name, self.lap_sign, self.acc_sign, self.projection)
+        """The same terms with W = 1: the linear operator whose stability bounds the adaptive ones."""
+        return Stabilization(self.name, self.lap_sign, self.acc_sign, self.projection, local=self.local)
 
     def extra_divergences(self, model, s, pw, a_pw) -> tuple:
         """Nodal vector fields whose divergence at the points the strategy's source needs (the projection's
@@ -72,6 +85,9 @@ class Stabilization(eqx.Module):
         if not self.uses_alpha:
             return c_acc, flux, density
         alpha = dme_alpha(params, s, jnp.asarray(model.scene.point_spacing, pw.dtype))
+        if self.local:
+            weights = region_weights(model, s, v, pw, self.sensor_q0) if self.sensor_q0 else 1.0
+            return c_acc, flux + local_flux(model.stencil(s), s.volume, alpha, grad_pw, weights), density
         if self.sensor_q0:
             alpha = alpha * dynamic_weight(s.mass, v, s.storage, pw, self.sensor_q0)
         if self.acc_sign:
@@ -84,7 +100,7 @@ class Stabilization(eqx.Module):
 
     def laplacian_coefficient(self, model, params, s):
         """The α of the compact Laplacian the strategy adds to Darcy's κ (for the diffusion time step), else 0."""
-        if self.lap_sign > 0:
+        if self.lap_sign > 0 or self.local:
             return dme_alpha(params, s, jnp.asarray(model.scene.point_spacing, s.pw.dtype))
         return 0.0
 
@@ -97,7 +113,10 @@ PROJECTION = Stabilization("projection", +1, 0, True)
 # adaptive): during the waves of the first second K/U_w ~ 0.1-1 (W = 1); at 2 s 8e-4, at 7.5 s 6e-5.
 ADAPTIVE = Stabilization("adaptive", +1, 0, True, sensor_q0=0.01)
 
-STABILIZATIONS = {s.name: s for s in (NONE, DME, STABLE_PAIRING, PROJECTION, ADAPTIVE)}
+# the adaptive projection in local form, its weight W per region (a scene without regions: one W)
+LOCAL = Stabilization("local", 0, 0, False, sensor_q0=0.01, local=True)
+
+STABILIZATIONS = {s.name: s for s in (NONE, DME, STABLE_PAIRING, PROJECTION, ADAPTIVE, LOCAL)}
 
 
 def dynamic_weight(mass, v, storage, pw, q0: float):
@@ -112,6 +131,41 @@ def dynamic_weight(mass, v, storage, pw, q0: float):
     some = stored > jnp.finfo(pw.dtype).tiny
     ratio = kinetic / jnp.where(some, stored, 1.0)
     return jnp.where(some, jnp.tanh(ratio), jnp.where(kinetic > 0, 1.0, 0.0))
+
+
+def region_weights(model, s, v, pw, q0: float):
+    """The adaptive weight W = tanh(K / (q0 U_w)) of each node's region (``dynamic_weight`` with K and U_w
+    summed over the region's nodes, ``Model.node_region``): (Nn,), or a scalar for a scene of one region."""
+    regions = model.node_region
+    if regions is None:
+        return dynamic_weight(s.mass, v, s.storage, pw, q0)
+    labels = jnp.asarray(np.asarray(regions))
+    n = int(np.max(np.asarray(regions))) + 1
+    kinetic = jax.ops.segment_sum(s.mass * kernels.squared_norms(v), labels, n)
+    stored = q0 * jax.ops.segment_sum(s.storage * pw**2, labels, n)
+    some = stored > jnp.finfo(pw.dtype).tiny
+    w = jnp.where(some, jnp.tanh(kinetic / jnp.where(some, stored, 1.0)), jnp.where(kinetic > 0, 1.0, 0.0))
+    return w[labels]
+
+
+def local_flux(stencil, volume, alpha, grad_pw, weights=1.0):
+    """The local projection's flux at the points: q_P = -Σ_c ω_c N_c(P) (∇pw_P - ḡ_c).
+
+    ḡ_c = Σ_P V N_c ∇pw / Σ_P V N_c is the pw gradient averaged over node c's support and ω_c = W_c ᾱ_c
+    its weight: ᾱ_c the support's mean α (Eq. 29) and W_c the node's adaptive weight. The flux is minus the
+    derivative of E = Σ_c ω_c Σ_P V N_c ∇pw_P · (∇pw_P - ḡ_c) = Σ_c ω_c Σ_P V N_c |∇pw_P - ḡ_c|² ≥ 0
+    (N ≥ 0): it dissipates the energy stored in the pore water for *any* ω_c ≥ 0, so the weights may vary
+    from node to node and in time (a local projection stabilization, Becker & Braack 2001; the global
+    projection of Dohrmann & Bochev 2004 in lumped, local form). It involves pw only (not ü), vanishes for
+    a linear pw and, where Σ_c N_c(x) x̄_c = x (x̄_c the centroid of V N_c: the interior of a uniform
+    layout), for a quadratic one. Two passes over the stencil: the sums into nodes and the interpolation.
+    """
+    d = grad_pw.shape[-1]
+    m, m_alpha, *m_grad = stencil.node_sums(values=(volume, volume * alpha) + tuple(volume * grad_pw[:, i] for i in range(d)))
+    omega = weights * m_alpha / m
+    mean_grad = jnp.stack(m_grad, axis=-1) / m[:, None]
+    back = stencil.interpolate(jnp.concatenate([omega[:, None], omega[:, None] * mean_grad], axis=1))
+    return back[:, 1:] - back[:, :1] * grad_pw
 
 
 def dme_alpha(params, s, h):

@@ -51,6 +51,8 @@ class Model(eqx.Module):
     # M of the table read by node (``NodeStencil``) when the scene never re-maps, else 0 (sums by scatter)
     by_node_width: int = eqx.field(static=True, default=0)
     limits: Any = None  # (|pw|, |u|) beyond which the run is diverging: checks.magnitude_limits
+    # region of each node (that of its nearest material point; ``regions.Labels``), None without regions
+    node_region: Any = eqx.field(static=True, default=None)
 
     def stencil(self, s: State) -> Stencil:
         """The stencil of the state's shape functions, in the implementation this scene was built with:
@@ -85,7 +87,17 @@ def build_model(scene: Scene, params: Params, stabilization: Stabilization) -> M
         width = int(np.bincount(listed, minlength=scene.n_nodes).max())
     grid = CellGrid.build(scene.nodes, float(radius.max()), capacity=capacity)
     probe_N, probe_nbr = field_weights(scene, params, grid, [p for _, p in scene.probes])
-    return Model(scene, stabilization, grid, radius, probe_N, probe_nbr, width, magnitude_limits(scene, params))
+    return Model(scene, stabilization, grid, radius, probe_N, probe_nbr, width, magnitude_limits(scene, params),
+                 _node_regions(scene))
+
+
+def _node_regions(scene: Scene):
+    """The region of each node's nearest material point (``Model.node_region``)."""
+    if scene.point_region is None:
+        return None
+    nodes, points = np.asarray(scene.nodes), np.asarray(scene.points)
+    nearest = np.array([np.argmin(((points - x) ** 2).sum(-1)) for x in nodes])
+    return regions.as_labels(np.asarray(scene.point_region)[nearest])
 
 
 def field_weights(scene: Scene, params: Params, grid, positions):

@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 
 import otmjax
@@ -47,3 +48,27 @@ def test_leapfrog_is_stable_at_cfl_0_8(stabilization):
     # E.4 item 4: the staggered ordering is stable without stabilization, and ours keeps it stable
     # (the adaptive one is linearized fully on, W = 1: its weight only scales that operator down)
     assert rho("leapfrog", stabilization, 0.8) <= STABLE
+
+
+def test_modes_are_the_columns_undrained_quarter_waves():
+    # The undrained column (k → 0) fixed at the base, free and drained on top: continuum modes at
+    # f_n = (2n - 1) Vc / (4H) (Eq. 14's Vc), pw ∝ the strain cos(π y / 2H) for n = 1. The leapfrog's discrete
+    # frequencies differ by LME's dispersion, O((kh)²): measured 0.15 % (n = 1) and 1.4 % (n = 2) at 80 and 27
+    # nodes per wavelength; 3 % bounds both. Undrained and unstabilized nothing damps: |λ| = 1 (undamped).
+    from otmjax.analytic import p_wave_speed
+    from otmjax.stability import modes
+
+    p = otmjax.Params(k=1e-12)
+    height = 5.0
+    scene = scenes.column(p, height=height, width=0.25, spacing=0.25, name="modes", probe_depths=())
+    found = modes(scene, p, count=2000, cfl=0.5)
+    assert not [m for m in found if m.kind == "growing"]
+    # the soil's modes that compress the water (the others: shear of the two node columns, pw-free)
+    wet = sorted((m for m in found if m.pw_share > 1e-4 and m.kind == "undamped"), key=lambda m: m.frequency)
+    vc = float(p_wave_speed(p.E, p.nu, p.n0, p.rho_s, p.rho_w, p.Kw))
+    for n, mode in zip((1, 2), wet):
+        assert mode.frequency == pytest.approx((2 * n - 1) * vc / (4 * height), rel=0.03)
+    first = wet[0]
+    y = np.asarray(scene.points)[:, 1]
+    shape = np.cos(np.pi * y / (2 * height))
+    assert abs(np.corrcoef(first.pw_points, shape)[0, 1]) > 0.99

@@ -1,0 +1,104 @@
+"""The local projection (``stabilization.local_flux``) and its per-region weight (``region_weights``)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import otmjax
+from otmjax import scenes
+from otmjax.regions import Labels
+from otmjax.stability import simulate_time_step, spectral_radius
+from otmjax.stabilization import NONE, dynamic_weight, local_flux, region_weights
+from otmjax.step import build_model, initial_state
+
+PARAMS = otmjax.Params()
+
+
+def _stencil(scene):
+    model = build_model(scene, PARAMS, NONE)
+    s0 = initial_state(model, PARAMS)
+    return model, s0, model.stencil(s0)
+
+
+def _operator(stencil, volume, alpha, weights):
+    """The matrix of pw ↦ Σ_P V ∇N_a · q_P(pw) (the flux's part of S ṗ) for fixed weights."""
+    def apply(pw):
+        q = local_flux(stencil, volume, alpha, stencil.gradient(pw), weights)
+        return stencil.weak_form(jnp.zeros_like(volume), volume[:, None] * q)
+    return np.asarray(jax.jacfwd(apply)(jnp.zeros(stencil.n_nodes)))
+
+
+def test_local_projection_dissipates_for_any_weights():
+    # The energy argument of local_flux: E = Σ_c ω_c Σ_P V N_c |∇pw_P - ḡ_c|² ≥ 0 for any ω_c ≥ 0, and the
+    # operator is -∂E/∂pw, so it must be symmetric and negative semi-definite whatever the weights: here
+    # random ω per node and α per point on the paper's graded layout (the projection's weight could not vary,
+    # its wide term is not symmetric then). Round-off: 1e-12 of the operator's norm.
+    scene = scenes.column(PARAMS, height=4.0, width=1.0, spacing=((3.0, 0.5), (1.0, 0.25)), name="g",
+                          probe_depths=())
+    _, s0, st = _stencil(scene)
+    rng = np.random.default_rng(0)
+    alpha = jnp.asarray(rng.uniform(0.5, 2.0, scene.n_points))
+    weights = jnp.asarray(rng.uniform(0.0, 1.0, scene.n_nodes))
+    a = _operator(st, s0.volume, alpha, weights)
+    norm = np.abs(a).max()
+    assert norm > 0
+    assert np.abs(a - a.T).max() <= 1e-12 * norm
+    assert np.linalg.eigvalsh(0.5 * (a + a.T)).max() <= 1e-12 * norm
+    # and it is not zero on a checkerboard: the mode it exists to damp loses energy
+    checker = np.where((np.round(np.asarray(scene.nodes) / 0.25).sum(1) % 2) == 0, 1.0, -1.0)
+    assert checker @ a @ checker < -1e-3 * norm * checker @ checker
+
+
+def test_local_projection_leaves_a_uniform_gradient_alone():
+    # a pw whose gradient is the same at every point (linear pw, exact gradients) has ḡ_c = ∇pw: no flux
+    scene = scenes.column(PARAMS, height=2.0, width=1.0, spacing=0.25, name="u", probe_depths=())
+    _, s0, st = _stencil(scene)
+    grad = jnp.tile(jnp.asarray([[3.0, -2.0]]), (scene.n_points, 1))
+    q = local_flux(st, s0.volume, jnp.full(scene.n_points, 2.0), grad, jnp.linspace(0, 1, scene.n_nodes))
+    assert float(jnp.abs(q).max()) <= 1e-13 * 3.0 * 2.0
+
+
+@pytest.mark.parametrize("k", [1e-12, 1e-5])  # undrained limit; the paper's column (drained at its scale)
+@pytest.mark.parametrize("tau0", [0.5, 1.0])
+def test_local_is_stable_at_cfl_0_8(k, tau0):
+    # leapfrog + local, linearized with W = 1 at dt = 0.8 h/Vc: stable for τ0 ≤ 1 (the projection's window
+    # there ends at 0.5: ρ = 1.38 at τ0 = 1, measured with this harness)
+    p = PARAMS.replace(k=k, tau0=tau0)
+    scene = scenes.column(p, height=1.5, width=0.5, spacing=0.25, name="stability", probe_depths=())
+    assert spectral_radius(scene, p, stabilization="local", cfl=0.8) <= 1 + 1e-12
+
+
+def test_local_is_stable_at_the_time_step_simulate_chooses():
+    # beyond τ0 = 1 the α-Laplacian's diffusion bound, not the wave bound, limits dt (ρ = 5.6 at τ0 = 4 with
+    # dt = 0.8 h/Vc); simulate's dt takes both bounds, and there the step is stable
+    p = PARAMS.replace(k=1e-12, tau0=4.0)
+    scene = scenes.column(p, height=1.5, width=0.5, spacing=0.25, name="stability", probe_depths=())
+    assert spectral_radius(scene, p, stabilization="local", cfl=0.8) > 2.0
+    dt = simulate_time_step(scene, p, stabilization="local")
+    assert spectral_radius(scene, p, stabilization="local", dt=dt) <= 1 + 1e-12
+
+
+def test_region_weights_are_the_adaptive_weight_of_each_region():
+    # each node's W is tanh(K/(q0 U_w)) of its own region's nodes: with the velocity only in the upper
+    # layer and pw everywhere, the lower layer's W is 0 and the upper's equals the global formula applied to
+    # the upper nodes alone; a scene of one region gets the global weight
+    scene = scenes.column(PARAMS, height=2.0, width=0.5, spacing=0.25, name="two", probe_depths=())
+    model, s0, _ = _stencil(scene)
+    upper_points = np.asarray(scene.points)[:, 1] > 1.0
+    layered = model.__class__(**{**{f: getattr(model, f) for f in model.__dataclass_fields__},
+                                 "node_region": Labels((np.asarray(scene.nodes)[:, 1] > 1.0 - 1e-9).astype(int))})
+    upper = np.asarray(layered.node_region) == 1
+    rng = np.random.default_rng(1)
+    v = jnp.asarray(np.where(upper[:, None], rng.normal(size=(scene.n_nodes, 2)), 0.0))
+    pw = jnp.asarray(rng.uniform(1.0, 2.0, scene.n_nodes))
+    s = s0.__class__(**{**{f: getattr(s0, f) for f in s0.__dataclass_fields__},
+                        "mass": jnp.asarray(rng.uniform(1, 2, scene.n_nodes)),
+                        "storage": jnp.asarray(rng.uniform(1, 2, scene.n_nodes)) * 100.0})
+    w = np.asarray(region_weights(layered, s, v, pw, 0.01))
+    assert np.all(w[~upper] == 0.0)
+    only = dynamic_weight(s.mass[upper], v[upper], s.storage[upper], pw[upper], 0.01)
+    np.testing.assert_allclose(w[upper], float(only), rtol=1e-14)
+    assert 0.0 < float(only) < 1.0  # the draw is not saturated: a real test of the ratio
+    assert upper_points.any()
+    np.testing.assert_allclose(region_weights(model, s, v, pw, 0.01), dynamic_weight(s.mass, v, s.storage, pw, 0.01))
