@@ -3,6 +3,7 @@
 __version__ = "0.1.0"
 
 from . import analytic as analytic
+from . import damping as damping
 from . import scenes as scenes
 from .adjoint import Checkpointed as Checkpointed
 from .adjoint import Plain as Plain

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import equinox as eqx
 import jax.numpy as jnp
 
@@ -57,16 +59,18 @@ class Leapfrog(eqx.Module):
     """Staggered leapfrog: v at half steps, u and pw at whole steps, pressure rate from v_{k+1/2}.
 
     ``state.v`` holds v_{k-1/2}. Undrained, it is exactly the leapfrog of the undrained wave equation and
-    so stable up to the CFL bound (REFERENCE E.4 item 4).
+    so stable up to the CFL bound (REFERENCE E.4 item 4). ``damping``: None (default) or a policy of
+    ``otmjax.damping`` (``Rayleigh``, ``Local``) for quasi-static problems.
     """
 
     name: str = eqx.field(static=True, default="leapfrog")
+    damping: Any = eqx.field(static=True, default=None)
 
     def step(self, model, params, s, dt):
         t1 = s.t + dt
-        du, v_fixed = _constrain(model, params, s, dt * (s.v + dt * s.a), t1, dt)
-        v_half = _fix(model, s.v + dt * s.a) if v_fixed is None else jnp.where(
-            jnp.asarray(model.scene.fixed), v_fixed, s.v + dt * s.a)
+        v_new = s.v + dt * s.a if self.damping is None else self.damping.velocity(s.v, s.a, dt)
+        du, v_fixed = _constrain(model, params, s, dt * v_new, t1, dt)
+        v_half = _fix(model, v_new) if v_fixed is None else jnp.where(jnp.asarray(model.scene.fixed), v_fixed, v_new)
         # The pressure rate's pass over the table also gives v_{k+1/2} and its gradient at the points, on
         # the shape functions of s: dt times them transports the points, for Δu = dt v_{k+1/2} (exactly
         # where nothing is prescribed, as v and ü are zero on fixed components; to round-off where the
@@ -74,7 +78,12 @@ class Leapfrog(eqx.Module):
         rate, (v_p, L) = pressure_rate(model, params, s, v_half, s.a, s.pw, s.a_pw, velocity_at_points=True)
         pw1 = s.pw + dt * rate
         g = move(model, params, s, du, (dt * v_p, dt * L))
-        g, a1, a1_pw = accelerate(model, params, g, pw1, t1)
+        viscous = None if self.damping is None else self.damping.viscous_stress(model.scene, params, L)
+        if viscous is None:
+            g, a1, a1_pw = accelerate(model, params, g, pw1, t1)
+        else:  # the stiffness-proportional stress joins σ' in the forces only, not in the state
+            forces, a1, a1_pw = accelerate(model, params, eqx.tree_at(lambda t: t.sigma, g, g.sigma + viscous), pw1, t1)
+            g = eqx.tree_at(lambda t: (t.mass, t.storage), g, (forces.mass, forces.storage))
         return eqx.tree_at(
             lambda t: (t.t, t.step, t.v, t.a, t.a_pw, t.pw, t.pw_rate), g, (t1, s.step + 1, v_half, a1, a1_pw, pw1, rate)
         )

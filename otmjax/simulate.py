@@ -303,6 +303,9 @@ def _plan(scene, params, t_end, dt, dt_factor, integrator, stabilization, save, 
         if failure is not None:
             raise ValueError(f"the initial state fails the {failure.check} check: {failure.message}")
     dt, dt_crit, dt_diff = choose_time_step(model, params, state, dt, dt_factor, check_cfl)
+    damping = getattr(integ, "damping", None)
+    if damping is not None and check_cfl:
+        damping.check_time_step(dt, dt_crit)
     n_steps = max(1, math.ceil((t_end - t0) / dt - 1e-9))
     if abs(n_steps * dt - (t_end - t0)) > 1e-9 * (t_end - t0):  # keep a dt that already fits: restarts match
         dt = (t_end - t0) / n_steps
@@ -380,6 +383,7 @@ def _loop(run: _Run, stop) -> Result:
         "scene": run.scene.name, "dt": run.dt, "dt_crit": run.dt_crit, "dt_diffusion": run.dt_diff,
         "n_steps": n_steps, "steps_run": step, "t_start": run.t0, "first_step": first_step, "record_every": every,
         "wall_time_s": wall, "integrator": run.integ.name, "stabilization": run.stab.name,
+        **({"damping": run.integ.damping.describe()} if getattr(run.integ, "damping", None) is not None else {}),
         "diverged_at": diverged_at, "interrupted": interrupted, "report": report,
     }
     return _result(run.scene, records, snapshots, state, info)

@@ -59,8 +59,9 @@ def test_local_projection_leaves_a_uniform_gradient_alone():
     assert float(jnp.abs(q).max()) <= 1e-13 * 3.0 * 2.0
 
 
-@pytest.mark.parametrize("k", [1e-12, 1e-5])  # undrained limit; the paper's column (drained at its scale)
-@pytest.mark.parametrize("tau0", [0.5, 1.0])
+# ~30 s each (a dense Jacobian): the undrained limit at the window's edge stays in the default suite
+@pytest.mark.parametrize(("k", "tau0"), [(1e-12, 1.0)] + [pytest.param(k, t, marks=pytest.mark.slow) for k, t in
+                                                         ((1e-12, 0.5), (1e-5, 0.5), (1e-5, 1.0))])
 def test_local_is_stable_at_cfl_0_8(k, tau0):
     # leapfrog + local, linearized with W = 1 at dt = 0.8 h/Vc: stable for τ0 ≤ 1 (the projection's window
     # there ends at 0.5: ρ = 1.38 at τ0 = 1, measured with this harness)
@@ -69,6 +70,7 @@ def test_local_is_stable_at_cfl_0_8(k, tau0):
     assert spectral_radius(scene, p, stabilization="local", cfl=0.8) <= 1 + 1e-12
 
 
+@pytest.mark.slow  # ~60 s: two dense Jacobians
 def test_local_is_stable_at_the_time_step_simulate_chooses():
     # beyond τ0 = 1 the α-Laplacian's diffusion bound, not the wave bound, limits dt (ρ = 5.6 at τ0 = 4 with
     # dt = 0.8 h/Vc); simulate's dt takes both bounds, and there the step is stable
