@@ -12,11 +12,11 @@ gets there sooner at the price of a bias while the response is still dynamic. Tw
   gives ξ at both frequencies [Hz], as geotechnical codes take it.
 - ``Local(factor)``: Cundall's local non-viscous damping (FLAC, Anura3D): each nodal out-of-balance force
   is reduced by ``factor`` × its magnitude against the velocity, ü_damped = ü - factor |ü| sign(v), per
-  component. It damps every frequency alike (a ratio ξ ≈ factor·π/4... per cycle, independent of ω) and
+  component. It damps every frequency alike (the same fraction of each cycle's energy, whatever ω) and
   vanishes at equilibrium (ü = 0), so it does not bias a steady state; FLAC's default factor is 0.8.
 
-The stiffness part shortens the stable step: the leapfrog with damping ratio ξ at its highest frequency
-ω_max = 2/dt_crit is stable for dt ≤ dt_crit (√(1 + ξ²) - ξ); ``check_time_step`` refuses a dt beyond.
+The stiffness part shortens the stable step: a mode of frequency ω with damping ratio ξ needs
+ω dt ≤ 2 (√(1 + ξ²) - ξ); ``Rayleigh.check_time_step`` refuses a dt beyond (``simulate`` calls it).
 """
 
 from __future__ import annotations
@@ -74,17 +74,26 @@ class Rayleigh(eqx.Module):
         lam, G = (jnp.reshape(x, (-1, 1, 1)) if jnp.ndim(x) else x for x in (lam, G))
         return self.stiffness * (lam * trace[:, None, None] * eye + 2 * G * D)
 
-    def check_time_step(self, dt: float, dt_crit: float) -> None:
-        """Refuse a dt beyond the leapfrog's bound with the stiffness part's ratio at its top frequency."""
+    def check_time_step(self, scene, params, dt: float, dt_crit: float) -> None:
+        """Refuse a dt beyond the leapfrog's bound with the stiffness part. The viscous stress is the
+        skeleton's: with r = sqrt(D / (D + Kw/n)) = V_dry / Vc, the drained modes reach ω = r ω_max with
+        ξ = β_K r ω_max / 2 and the undrained ones ω_max with ξ = β_K r² ω_max / 2 (ω_max = 2/dt_crit); each
+        needs ω dt ≤ 2 (√(1 + ξ²) - ξ)."""
         if not self.stiffness or dt_crit is None:
             return
-        xi = self.stiffness / dt_crit  # ξ at ω_max = 2/dt_crit
-        bound = dt_crit * (math.sqrt(1 + xi**2) - xi)
+        r = 1.0
+        if not params.regions:
+            e, nu, q = float(params.E), float(params.nu), float(params.Kw) / float(params.n0)
+            d = e * (1 - nu) / ((1 + nu) * (1 - 2 * nu))
+            r = math.sqrt(d / (d + q))
+        w = 2 / dt_crit
+        bound = min(2 * (math.sqrt(1 + xi**2) - xi) / omega
+                    for omega, xi in ((r * w, self.stiffness * r * w / 2), (w, self.stiffness * r * r * w / 2)))
         if dt > bound:
             raise ValueError(
-                f"dt = {dt:.4g} s exceeds the leapfrog's bound with stiffness damping β_K = {self.stiffness:g} s: "
-                f"the ratio at the highest frequency is ξ = {xi:.3g}, so dt ≤ dt_crit (√(1 + ξ²) - ξ) = {bound:.4g} s; "
-                "use a smaller dt_factor or β_K")
+                f"dt = {dt:.4g} s exceeds the leapfrog's bound with stiffness damping β_K = {self.stiffness:g} s "
+                f"({bound:.4g} s: the damping ratio at the skeleton's highest frequency is "
+                f"{self.stiffness * r * w / 2:.3g}); use a smaller dt_factor or β_K")
 
 
 class Local(eqx.Module):
@@ -106,5 +115,5 @@ class Local(eqx.Module):
     def viscous_stress(self, scene, params, L):
         return None
 
-    def check_time_step(self, dt: float, dt_crit: float) -> None:
+    def check_time_step(self, scene, params, dt: float, dt_crit: float) -> None:
         return None

@@ -305,7 +305,7 @@ def _plan(scene, params, t_end, dt, dt_factor, integrator, stabilization, save, 
     dt, dt_crit, dt_diff = choose_time_step(model, params, state, dt, dt_factor, check_cfl)
     damping = getattr(integ, "damping", None)
     if damping is not None and check_cfl:
-        damping.check_time_step(dt, dt_crit)
+        damping.check_time_step(scene, params, dt, dt_crit)
     n_steps = max(1, math.ceil((t_end - t0) / dt - 1e-9))
     if abs(n_steps * dt - (t_end - t0)) > 1e-9 * (t_end - t0):  # keep a dt that already fits: restarts match
         dt = (t_end - t0) / n_steps

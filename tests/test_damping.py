@@ -73,7 +73,10 @@ def test_bad_damping_is_refused_with_the_bound():
     with pytest.raises(ValueError, match=r"must be in \[0, 1\)"):
         Local(1.0)
     scene, params = _dry_column()
+    params = params.replace(Kw=1e-3)  # nearly no water stiffness: Vc is the skeleton's
     dt_crit = otmjax.critical_time_step(scene, params)
     with pytest.raises(ValueError, match="stiffness damping"):
-        # ξ = β_K / dt_crit = 1 at the top frequency: dt ≤ 0.41 dt_crit, and the default dt is 0.8 dt_crit
-        otmjax.simulate(scene, params, t_end=0.01, integrator=otmjax.Leapfrog(damping=Rayleigh(stiffness=dt_crit)))
+        # the dry column (pw = 0 everywhere) is all skeleton: β_K = dt_crit gives ξ = 1 at ω_max = 2/dt_crit,
+        # so dt ≤ 0.41 dt_crit, and the default dt is 0.8 dt_crit
+        otmjax.simulate(scene, params, t_end=0.01,
+                        integrator=otmjax.Leapfrog(damping=Rayleigh(stiffness=dt_crit)))
