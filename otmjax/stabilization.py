@@ -38,7 +38,7 @@ Each strategy changes two coefficients of the discrete mass balance, with α = �
   is one per region (``region_weights``; a scene without regions gets the global W) and the τ0 window at
   CFL 0.8 is τ0 ≤ 1 instead of 0.5 (beyond, the α-Laplacian's diffusion bound limits dt, and at the dt
   ``simulate`` chooses it is stable up to τ0 = 8, the largest tried). It reads pw only, not ü. On one
-  region it gives the adaptive one's numbers (column, vertical cut: within 3 % of its field error) for
+  region it gives the adaptive one's numbers (column, vertical cut: within 10 % of its field error) for
   two more passes over the stencil (+5 % per step re-mapped, +25 % without, measured at 6,400 points).
 """
 
