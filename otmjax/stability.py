@@ -40,7 +40,7 @@ def step_jacobian(scene: Scene, params: Params, *, integrator="leapfrog", stabil
     """The amplification matrix d z_{k+1} / d z_k of one step at rest, dt = cfl × h_min/Vc (or ``dt``).
 
     The adaptive stabilization is linearized fully on (W = 1): at rest its weight is 0, and its stable
-    window is that of the operator it scales (likewise the local one's mode detector, at 1).
+    window is that of the operator it scales (likewise the local one's per-region weights).
     """
     return _linearized(scene, params, integrator, stabilization, cfl, dt)[0]
 

@@ -87,16 +87,18 @@ def build_model(scene: Scene, params: Params, stabilization: Stabilization) -> M
         width = int(np.bincount(listed, minlength=scene.n_nodes).max())
     grid = CellGrid.build(scene.nodes, float(radius.max()), capacity=capacity)
     probe_N, probe_nbr = field_weights(scene, params, grid, [p for _, p in scene.probes])
+    node_region = _node_regions(scene) if stabilization.local else None  # only the local strategy reads it
     return Model(scene, stabilization, grid, radius, probe_N, probe_nbr, width, magnitude_limits(scene, params),
-                 _node_regions(scene))
+                 node_region)
 
 
-def _node_regions(scene: Scene):
-    """The region of each node's nearest material point (``Model.node_region``)."""
+def _node_regions(scene: Scene, block: int = 256):
+    """The region of each node's nearest material point (``Model.node_region``), in blocks of nodes."""
     if scene.point_region is None:
         return None
     nodes, points = np.asarray(scene.nodes), np.asarray(scene.points)
-    nearest = np.array([np.argmin(((points - x) ** 2).sum(-1)) for x in nodes])
+    nearest = np.concatenate([((points[None] - nodes[i:i + block, None]) ** 2).sum(-1).argmin(1)
+                              for i in range(0, len(nodes), block)])
     return regions.as_labels(np.asarray(scene.point_region)[nearest])
 
 

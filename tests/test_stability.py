@@ -50,6 +50,7 @@ def test_leapfrog_is_stable_at_cfl_0_8(stabilization):
     assert rho("leapfrog", stabilization, 0.8) <= STABLE
 
 
+@pytest.mark.slow  # ~50 s on 2 cores: a dense Jacobian and its eigenvectors
 def test_modes_are_the_columns_undrained_quarter_waves():
     # The undrained column (k → 0) fixed at the base, free and drained on top: continuum modes at
     # f_n = (2n - 1) Vc / (4H) (Eq. 14's Vc), pw ∝ the strain cos(π y / 2H) for n = 1. The leapfrog's discrete

@@ -15,8 +15,13 @@ from otmjax.step import build_model, initial_state
 PARAMS = otmjax.Params()
 
 
-def _stencil(scene):
-    model = build_model(scene, PARAMS, NONE)
+# the paper's grading (0.5 m below, 0.25 m on top) on a short column: one build shared by the tests below
+SCENE = scenes.column(PARAMS, height=4.0, width=1.0, spacing=((3.0, 0.5), (1.0, 0.25)), name="g", probe_depths=())
+
+
+@pytest.fixture(scope="module")
+def built():
+    model = build_model(SCENE, PARAMS, NONE)
     s0 = initial_state(model, PARAMS)
     return model, s0, model.stencil(s0)
 
@@ -29,14 +34,13 @@ def _operator(stencil, volume, alpha, weights):
     return np.asarray(jax.jacfwd(apply)(jnp.zeros(stencil.n_nodes)))
 
 
-def test_local_projection_dissipates_for_any_weights():
+def test_local_projection_dissipates_for_any_weights(built):
     # The energy argument of local_flux: E = Σ_c ω_c Σ_P V N_c |∇pw_P - ḡ_c|² ≥ 0 for any ω_c ≥ 0, and the
     # operator is -∂E/∂pw, so it must be symmetric and negative semi-definite whatever the weights: here
     # random ω per node and α per point on the paper's graded layout (the projection's weight could not vary,
     # its wide term is not symmetric then). Round-off: 1e-12 of the operator's norm.
-    scene = scenes.column(PARAMS, height=4.0, width=1.0, spacing=((3.0, 0.5), (1.0, 0.25)), name="g",
-                          probe_depths=())
-    _, s0, st = _stencil(scene)
+    scene = SCENE
+    _, s0, st = built
     rng = np.random.default_rng(0)
     alpha = jnp.asarray(rng.uniform(0.5, 2.0, scene.n_points))
     weights = jnp.asarray(rng.uniform(0.0, 1.0, scene.n_nodes))
@@ -46,22 +50,24 @@ def test_local_projection_dissipates_for_any_weights():
     assert np.abs(a - a.T).max() <= 1e-12 * norm
     assert np.linalg.eigvalsh(0.5 * (a + a.T)).max() <= 1e-12 * norm
     # and it is not zero on a checkerboard: the mode it exists to damp loses energy
-    checker = np.where((np.round(np.asarray(scene.nodes) / 0.25).sum(1) % 2) == 0, 1.0, -1.0)
+    x = np.asarray(scene.nodes)
+    ix, iy = (np.searchsorted(np.unique(x[:, i]), x[:, i]) for i in (0, 1))  # row and column of each node
+    checker = np.where((ix + iy) % 2 == 0, 1.0, -1.0)
     assert checker @ a @ checker < -1e-3 * norm * checker @ checker
 
 
-def test_local_projection_leaves_a_uniform_gradient_alone():
+def test_local_projection_leaves_a_uniform_gradient_alone(built):
     # a pw whose gradient is the same at every point (linear pw, exact gradients) has ḡ_c = ∇pw: no flux
-    scene = scenes.column(PARAMS, height=2.0, width=1.0, spacing=0.25, name="u", probe_depths=())
-    _, s0, st = _stencil(scene)
+    scene = SCENE
+    _, s0, st = built
     grad = jnp.tile(jnp.asarray([[3.0, -2.0]]), (scene.n_points, 1))
     q = local_flux(st, s0.volume, jnp.full(scene.n_points, 2.0), grad, jnp.linspace(0, 1, scene.n_nodes))
     assert float(jnp.abs(q).max()) <= 1e-13 * 3.0 * 2.0
 
 
-# ~30 s each (a dense Jacobian): the undrained limit at the window's edge stays in the default suite
-@pytest.mark.parametrize(("k", "tau0"), [(1e-12, 1.0)] + [pytest.param(k, t, marks=pytest.mark.slow) for k, t in
-                                                         ((1e-12, 0.5), (1e-5, 0.5), (1e-5, 1.0))])
+# slow: ~50 s each on 2 cores (a dense Jacobian); the default suite keeps the default strategy's check
+@pytest.mark.slow
+@pytest.mark.parametrize(("k", "tau0"), [(1e-12, 0.5), (1e-12, 1.0), (1e-5, 0.5), (1e-5, 1.0)])
 def test_local_is_stable_at_cfl_0_8(k, tau0):
     # leapfrog + local, linearized with W = 1 at dt = 0.8 h/Vc: stable for τ0 ≤ 1 (the projection's window
     # there ends at 0.5: ρ = 1.38 at τ0 = 1, measured with this harness)
@@ -81,15 +87,15 @@ def test_local_is_stable_at_the_time_step_simulate_chooses():
     assert spectral_radius(scene, p, stabilization="local", dt=dt) <= 1 + 1e-12
 
 
-def test_region_weights_are_the_adaptive_weight_of_each_region():
+def test_region_weights_are_the_adaptive_weight_of_each_region(built):
     # each node's W is tanh(K/(q0 U_w)) of its own region's nodes: with the velocity only in the upper
     # layer and pw everywhere, the lower layer's W is 0 and the upper's equals the global formula applied to
     # the upper nodes alone; a scene of one region gets the global weight
-    scene = scenes.column(PARAMS, height=2.0, width=0.5, spacing=0.25, name="two", probe_depths=())
-    model, s0, _ = _stencil(scene)
-    upper_points = np.asarray(scene.points)[:, 1] > 1.0
+    scene = SCENE
+    model, s0, _ = built
+    upper_points = np.asarray(scene.points)[:, 1] > 3.0
     layered = model.__class__(**{**{f: getattr(model, f) for f in model.__dataclass_fields__},
-                                 "node_region": Labels((np.asarray(scene.nodes)[:, 1] > 1.0 - 1e-9).astype(int))})
+                                 "node_region": Labels((np.asarray(scene.nodes)[:, 1] > 3.0 - 1e-9).astype(int))})
     upper = np.asarray(layered.node_region) == 1
     rng = np.random.default_rng(1)
     v = jnp.asarray(np.where(upper[:, None], rng.normal(size=(scene.n_nodes, 2)), 0.0))
