@@ -18,13 +18,14 @@ Rayleigh with ξ = 5 % at the first mode and at the grid's top frequency.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import jax
 import numpy as np
 
 from benchmarks.harness import parser, stopwatch, write_results
 
-FIGURES = __import__("pathlib").Path(__file__).parent / "figures"
+FIGURES = Path(__file__).parent / "figures"
 
 
 def _policies(f1, f_top):

@@ -15,6 +15,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from benchmarks.harness import parser, stopwatch, write_results
@@ -159,7 +161,7 @@ def _modes_figure(shapes):
         ax.legend(fontsize=8)
     fig.suptitle("Permeable column (k = 0.05 m/s, Kw = 1e9 Pa): the slow-decaying modes are grid modes (f ∝ 1/h)")
     fig.tight_layout()
-    out = __import__("pathlib").Path(__file__).parent / "figures" / "modes_permeable.png"
+    out = Path(__file__).parent / "figures" / "modes_permeable.png"
     fig.savefig(out, dpi=110)
     plt.close(fig)
 
