@@ -14,6 +14,9 @@ gets there sooner at the price of a bias while the response is still dynamic. Tw
   is reduced by ``factor`` × its magnitude against the velocity, ü_damped = ü - factor |ü| sign(v), per
   component. It damps every frequency alike (the same fraction of each cycle's energy, whatever ω) and
   vanishes at equilibrium (ü = 0), so it does not bias a steady state; FLAC's default factor is 0.8.
+  Its sign(v) makes a run piecewise smooth in the parameters: gradients through it agree with central
+  differences to ~1e-3 (8e-4 measured for d/dk on a column), against ~1e-7 with ``Rayleigh``; calibrate with
+  the latter.
 
 The stiffness part shortens the stable step: a mode of frequency ω with damping ratio ξ needs
 ω dt ≤ 2 (√(1 + ξ²) - ξ); ``Rayleigh.check_time_step`` refuses a dt beyond (``simulate`` calls it).

@@ -110,3 +110,19 @@ def test_region_weights_are_the_adaptive_weight_of_each_region(built):
     assert 0.0 < float(only) < 1.0  # the draw is not saturated: a real test of the ratio
     assert upper_points.any()
     np.testing.assert_allclose(region_weights(model, s, v, pw, 0.01), dynamic_weight(s.mass, v, s.storage, pw, 0.01))
+
+
+def test_gradient_through_a_run_with_the_local_strategy_matches_central_differences():
+    # the per-region W, the support averages and the flux are smooth in τ0: d/dτ0 of Σ pw² at two probes over
+    # a 0.05 s run (the column's waves: W ≈ 1) against central differences (h = 1e-4: measured 1.0e-8 apart;
+    # 1e-6 leaves room for the differences' truncation error)
+    scene, p = scenes.consolidation(height=3.0, spacing=0.25, width=0.5, t_end=0.05, probe_depths=(0.5, 1.0))
+    dt = 0.8 * otmjax.critical_time_step(scene, p)
+
+    def f(tau0):
+        res = otmjax.simulate(scene, p.replace(tau0=tau0), t_end=0.05, dt=dt, stabilization="local")
+        return sum(jnp.sum(res.probes[name]["pw"] ** 2) for name in res.probes)
+
+    grad = float(jax.grad(f)(0.5))
+    fd = float((f(0.5 + 1e-4) - f(0.5 - 1e-4)) / 2e-4)
+    assert grad == pytest.approx(fd, rel=1e-6)
