@@ -17,6 +17,7 @@ Rayleigh with ξ = 5 % at the first mode and at the grid's top frequency.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -44,7 +45,9 @@ def main(argv=None):
     jax.config.update("jax_enable_x64", True)
     import otmjax
     from otmjax import scenes
+    from otmjax.analytic import constrained_modulus, mixture_density
     from otmjax.loads import Ramp
+    from otmjax.plotting import depth_profile, field_profile
     from otmjax.scenes.column import terzaghi_reference
 
     def top_settlement(model, params, s):
@@ -52,11 +55,9 @@ def main(argv=None):
 
     rows = []
     scene, params = scenes.get("terzaghi", load_history=Ramp(0.01), t_end=2.0, probe_depths=())
-    dry = scene.__class__(**{**{f: getattr(scene, f) for f in scene.__dataclass_fields__},
-                             "drained": np.ones(scene.n_nodes, bool)})
-    e, nu = float(params.E), float(params.nu)
-    d = e * (1 - nu) / ((1 + nu) * (1 - 2 * nu))
-    rho = float(params.n0) * float(params.rho_w) + (1 - float(params.n0)) * float(params.rho_s)
+    dry = dataclasses.replace(scene, drained=np.ones(scene.n_nodes, bool))
+    d = float(constrained_modulus(float(params.E), float(params.nu)))
+    rho = float(mixture_density(float(params.n0), float(params.rho_s), float(params.rho_w)))
     height = float(np.ptp(scene.nodes[:, 1]))
     static = float(params.load) * height / d
     f1 = math.sqrt(d / rho) / (4 * height)
@@ -80,10 +81,7 @@ def main(argv=None):
         clock = stopwatch()
         res = otmjax.simulate(scene, params, integrator=otmjax.Leapfrog(damping=damping), chunk=5000)
         row = {"case": "consolidation bias (Terzaghi)", "policy": name, "wall_s": clock()}
-        for snap in (res.snapshots[0], {"t": float(res.final.t), "nodes_pw": np.asarray(res.final.pw),
-                                        "nodes_x": np.asarray(res.final.x)}):
-            from otmjax.plotting import depth_profile, field_profile
-
+        for snap in res.snapshots:  # at 1 s and at t_end
             depth, _ = depth_profile(scene, snap)
             depth, pw = field_profile(scene, params, snap, depth)
             ref = terzaghi_reference(scene, params, depth, snap["t"])

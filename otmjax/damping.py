@@ -30,6 +30,7 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from . import regions
+from .analytic import constrained_modulus
 from .materials import lame_constants
 
 
@@ -86,9 +87,8 @@ class Rayleigh(eqx.Module):
             return
         r = 1.0
         if not params.regions:
-            e, nu, q = float(params.E), float(params.nu), float(params.Kw) / float(params.n0)
-            d = e * (1 - nu) / ((1 + nu) * (1 - 2 * nu))
-            r = math.sqrt(d / (d + q))
+            d = float(constrained_modulus(float(params.E), float(params.nu)))
+            r = math.sqrt(d / (d + float(params.Kw) / float(params.n0)))
         w = 2 / dt_crit
         bound = min(2 * (math.sqrt(1 + xi**2) - xi) / omega
                     for omega, xi in ((r * w, self.stiffness * r * w / 2), (w, self.stiffness * r * r * w / 2)))

@@ -125,10 +125,13 @@ def dynamic_weight(mass, v, storage, pw, q0: float):
     Smooth where any pore pressure is stored (gradients through the weight are exact); 0 at rest.
     """
     kinetic, stored = (0.5 * x for x in kernels.totals(mass * kernels.squared_norms(v), storage * pw**2))
-    stored = q0 * stored
-    # no stored energy (at rest, or pw = 0 everywhere): W = 1 if anything moves, else 0. The double
-    # `where` keeps derivatives finite there (K/tiny would give 0·0/0 in forward mode at rest).
-    some = stored > jnp.finfo(pw.dtype).tiny
+    return _energy_weight(kinetic, q0 * stored)
+
+
+def _energy_weight(kinetic, stored):
+    """tanh(K / stored) where any energy is stored; else 1 if anything moves (at rest, or pw = 0 everywhere),
+    0 at rest. The double `where` keeps derivatives finite there (K/tiny would give 0·0/0 in forward mode)."""
+    some = stored > jnp.finfo(stored.dtype).tiny
     ratio = kinetic / jnp.where(some, stored, 1.0)
     return jnp.where(some, jnp.tanh(ratio), jnp.where(kinetic > 0, 1.0, 0.0))
 
@@ -142,10 +145,8 @@ def region_weights(model, s, v, pw, q0: float):
     labels = jnp.asarray(np.asarray(regions))
     n = int(np.max(np.asarray(regions))) + 1
     kinetic = jax.ops.segment_sum(s.mass * kernels.squared_norms(v), labels, n)
-    stored = q0 * jax.ops.segment_sum(s.storage * pw**2, labels, n)
-    some = stored > jnp.finfo(pw.dtype).tiny
-    w = jnp.where(some, jnp.tanh(kinetic / jnp.where(some, stored, 1.0)), jnp.where(kinetic > 0, 1.0, 0.0))
-    return w[labels]
+    stored = jax.ops.segment_sum(s.storage * pw**2, labels, n)
+    return _energy_weight(kinetic, q0 * stored)[labels]  # the ½ of K and U_w cancel in their ratio
 
 
 def local_flux(stencil, volume, alpha, grad_pw, weights=1.0):

@@ -1,5 +1,6 @@
 """Damping policies (``otmjax.damping``) against analytic references."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -7,6 +8,7 @@ import pytest
 
 import otmjax
 from otmjax import scenes
+from otmjax.analytic import constrained_modulus
 from otmjax.damping import Local, Rayleigh
 from otmjax.loads import Ramp
 from otmjax.stability import modes
@@ -16,8 +18,7 @@ def _dry_column(height=4.0, spacing=0.5, **kw):
     """The D.1 column with every node drained (pw = 0): the skeleton alone, under the load in 10 ms."""
     scene, params = scenes.get("terzaghi", height=height, spacing=spacing, load_history=Ramp(0.01),
                                probe_depths=(), **kw)
-    fields = {f: getattr(scene, f) for f in scene.__dataclass_fields__}
-    return scene.__class__(**{**fields, "drained": np.ones(scene.n_nodes, bool)}), params
+    return dataclasses.replace(scene, drained=np.ones(scene.n_nodes, bool)), params
 
 
 def test_ratio_is_met_at_both_frequencies():
@@ -52,8 +53,7 @@ def test_damping_brings_a_step_load_to_its_static_settlement(damping):
     # Measured on this column: local 0.8 within 1 % from 0.94 s, mass (ξ = 1 at f1 = Vp/4H) from 0.30 s;
     # 1.5 s leaves room. 1 %: the LME discretization's static error here is 0.1 %.
     scene, params = _dry_column(t_end=1.5)
-    e, nu = float(params.E), float(params.nu)
-    static = float(params.load) * 4.0 * (1 + nu) * (1 - 2 * nu) / (e * (1 - nu))
+    static = float(params.load) * 4.0 / float(constrained_modulus(float(params.E), float(params.nu)))
 
     def settlement(model, p, s):
         return -s.u[:, 1].min()

@@ -1,5 +1,7 @@
 """The local projection (``stabilization.local_flux``) and its per-region weight (``region_weights``)."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -94,15 +96,13 @@ def test_region_weights_are_the_adaptive_weight_of_each_region(built):
     scene = SCENE
     model, s0, _ = built
     upper_points = np.asarray(scene.points)[:, 1] > 3.0
-    layered = model.__class__(**{**{f: getattr(model, f) for f in model.__dataclass_fields__},
-                                 "node_region": Labels((np.asarray(scene.nodes)[:, 1] > 3.0 - 1e-9).astype(int))})
+    layered = dataclasses.replace(model, node_region=Labels((np.asarray(scene.nodes)[:, 1] > 3.0 - 1e-9).astype(int)))
     upper = np.asarray(layered.node_region) == 1
     rng = np.random.default_rng(1)
     v = jnp.asarray(np.where(upper[:, None], rng.normal(size=(scene.n_nodes, 2)), 0.0))
     pw = jnp.asarray(rng.uniform(1.0, 2.0, scene.n_nodes))
-    s = s0.__class__(**{**{f: getattr(s0, f) for f in s0.__dataclass_fields__},
-                        "mass": jnp.asarray(rng.uniform(1, 2, scene.n_nodes)),
-                        "storage": jnp.asarray(rng.uniform(1, 2, scene.n_nodes)) * 100.0})
+    s = dataclasses.replace(s0, mass=jnp.asarray(rng.uniform(1, 2, scene.n_nodes)),
+                            storage=jnp.asarray(rng.uniform(1, 2, scene.n_nodes)) * 100.0)
     w = np.asarray(region_weights(layered, s, v, pw, 0.01))
     assert np.all(w[~upper] == 0.0)
     only = dynamic_weight(s.mass[upper], v[upper], s.storage[upper], pw[upper], 0.01)
