@@ -68,7 +68,7 @@ def _checked(model, params, out):
     return _checks.update_status(model, params, s), rec
 
 
-def _run_chunk(integrator, model, params, state, dt, n, save=None, meter=None):
+def _run_chunk(integrator, model, params, state, dt, n, save=None, meter=None, remat_steps=False):
     """``n`` steps (static) as a ``lax.scan``: (state, records), each record stacked along the steps.
 
     With a ``meter`` (``progress.ProgressMeter``), scans of ``meter.every`` steps inside a scan over them,
@@ -79,6 +79,8 @@ def _run_chunk(integrator, model, params, state, dt, n, save=None, meter=None):
         s = _one_step(integrator, model, params, s, state, dt)
         return s, record(model, params, s, save, lambda: state.step + n)
 
+    if remat_steps:
+        body = jax.checkpoint(body, prevent_cse=False)
     every = 0 if meter is None else meter.every or max(1, getattr(meter, "n_steps", n) // 100)
     if not every or every >= n:
         out = _checked(model, params, jax.lax.scan(body, state, None, length=n))
@@ -105,11 +107,30 @@ _jit_chunk = eqx.filter_jit(_run_chunk)
 
 
 def _checkpointed_chunk(integrator, model, params, state, dt, n, save=None, meter=None):
-    fn = jax.checkpoint(lambda p, s: _run_chunk(integrator, model, p, s, dt, n, save, meter))
+    """A chunk under ``jax.checkpoint``, each step in it too: reverse mode keeps the chunk's states, not each
+    step's residuals (the 1,600-point column's vjp of 100 steps: 11.0 → 6.5 ms a step without re-mapping,
+    19.1 → 16.0 re-mapped; 16 points: unchanged)."""
+    fn = jax.checkpoint(lambda p, s: _run_chunk(integrator, model, p, s, dt, n, save, meter, remat_steps=True))
     return fn(params, state)
 
 
-_jit_checkpointed_chunk = eqx.filter_jit(_checkpointed_chunk)
+def _checkpointed_blocks(integrator, model, params, state, dt, n, block, save=None, meter=None):
+    """``n`` steps as ⌊n/block⌋ checkpointed chunks of ``block`` steps in one ``lax.scan``, then the rest: one
+    program whatever the number of chunks (as separate calls under ``jax.jit`` each chunk was inlined: 100
+    chunks of the 16-point column took over 20 minutes and 7.7 GB to compile)."""
+    blocks, rest = divmod(n, block)
+    s, rec = state, None
+    if blocks:
+        s, rec = jax.lax.scan(lambda s, _: _checkpointed_chunk(integrator, model, params, s, dt, block, save, meter),
+                              s, None, length=blocks)
+        rec = jax.tree_util.tree_map(lambda r: r.reshape((blocks * block,) + r.shape[2:]), rec)
+    if rest:
+        s, tail = _checkpointed_chunk(integrator, model, params, s, dt, rest, save, meter)
+        rec = tail if rec is None else jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), rec, tail)
+    return s, rec
+
+
+_jit_checkpointed_blocks = eqx.filter_jit(_checkpointed_blocks)
 
 
 def _run_chunk_dynamic(integrator, model, params, state, dt, n, capacity: int, save=None):
@@ -148,8 +169,13 @@ class AbstractAdjoint(eqx.Module):
     def chunk_length(self, n_steps: int, chunk: int) -> int:
         return chunk
 
-    def runner(self, traced: bool, capacity: int, save: SaveAt | None, meter=None) -> Callable:
-        """The chunk runner; ``meter`` (traced runs) is called from the graph as the steps go."""
+    def loop_length(self, n_steps: int, chunk: int, traced: bool) -> int:
+        """The steps of each call of the runner (``simulate``'s host loop checks and reports between calls)."""
+        return chunk
+
+    def runner(self, traced: bool, capacity: int, save: SaveAt | None, meter=None, chunk: int | None = None) -> Callable:
+        """The chunk runner; ``meter`` (traced runs) is called from the graph as the steps go; ``chunk`` is
+        ``chunk_length``'s answer."""
         raise NotImplementedError
 
     @staticmethod
@@ -163,7 +189,7 @@ class AbstractAdjoint(eqx.Module):
 class Plain(AbstractAdjoint):
     """Reverse mode straight through the scan: memory grows like the number of steps."""
 
-    def runner(self, traced, capacity, save, meter=None):
+    def runner(self, traced, capacity, save, meter=None, chunk=None):
         if not traced:
             return self._host_runner(capacity, save)
         return lambda integ, model, params, state, dt, n: _jit_chunk(integ, model, params, state, dt, n, save, meter)
@@ -178,11 +204,18 @@ class Checkpointed(AbstractAdjoint):
     def chunk_length(self, n_steps, chunk):
         return self.chunk or max(1, int(math.sqrt(n_steps)))
 
-    def runner(self, traced, capacity, save, meter=None):
+    def loop_length(self, n_steps, chunk, traced):
+        return n_steps if traced else chunk  # traced: the runner scans over the checkpointed chunks itself
+
+    def runner(self, traced, capacity, save, meter=None, chunk=None):
         if not traced:
             return self._host_runner(capacity, save)
-        return lambda integ, model, params, state, dt, n: _jit_checkpointed_chunk(integ, model, params, state, dt,
-                                                                                  n, save, meter)
+        block = chunk or self.chunk or 1
+
+        def run(integ, model, params, state, dt, n):
+            return _jit_checkpointed_blocks(integ, model, params, state, dt, n, block, save, meter)
+
+        return run
 
 
 ADJOINTS = {"plain": Plain, "checkpointed": Checkpointed}

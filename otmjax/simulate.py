@@ -323,9 +323,10 @@ def _plan(scene, params, t_end, dt, dt_factor, integrator, stabilization, save, 
     snaps_req = sorted(set(scene.snapshot_times if save.times is None else save.times) | {t_end})
     snap_steps = sorted({round((ts - t0) / dt) for ts in snaps_req if t0 - 0.5 * dt < ts <= t_end + 0.5 * dt})
     in_graph = meter if traced and meter.enabled else None  # traced runs call the meter from the graph
+    runner = adjoint.runner(traced, capacity, _saveat.SaveAt(fn=save.fn, every=every), in_graph, chunk=chunk)
     return _Run(scene, params, model, integ, stab, save, state, t0, dt, dt_crit, dt_diff, n_steps,
-                max(1, min(int(chunk), n_steps)), capacity, snap_steps, traced,
-                adjoint.runner(traced, capacity, _saveat.SaveAt(fn=save.fn, every=every), in_graph), meter, warn_steps)
+                max(1, min(int(adjoint.loop_length(n_steps, chunk, traced)), n_steps)), capacity, snap_steps, traced,
+                runner, meter, warn_steps)
 
 
 def _loop(run: _Run, stop) -> Result:

@@ -87,11 +87,20 @@ def test_forward_mode_matches_reverse_mode(jvp, plain_grad):
 
 
 def test_checkpointed_reverse_mode_matches_plain(plain_grad):
-    # two checkpointed chunks of 520 steps under jit: each chunk keeps only its input state and
-    # recomputes its steps on the way back (simulate inlines each chunk, so few chunks compile fast)
-    grad = jax.jit(jax.grad(partial(loss, adjoint=otmjax.Checkpointed(len(REF["z=1"]) // 2))))(X0)
+    # checkpointed chunks of 100 steps under jit (10 in one scan, then 40 more): each chunk keeps only its
+    # input state and recomputes its steps on the way back
+    grad = jax.jit(jax.grad(partial(loss, adjoint=otmjax.Checkpointed(100))))(X0)
     # the same arithmetic, recomputed and fused differently: measured ≤ 2e-11 apart after 10³ steps
     np.testing.assert_allclose(np.asarray(grad), np.asarray(plain_grad), rtol=1e-8)
+
+
+def test_checkpointed_program_does_not_grow_with_the_chunks():
+    # under jit the checkpointed chunks are one scan: the traced gradient is the same program for 2 chunks
+    # and for 52 (the chunks were inlined one by one: 100 chunks of this column took > 20 min to compile)
+    def size(chunk):
+        return len(jax.make_jaxpr(jax.grad(partial(loss, adjoint=otmjax.Checkpointed(chunk))))(X0).eqns)
+
+    assert size(20) == size(520)  # 1,040 steps: 52 chunks, 2 chunks
 
 
 @pytest.mark.slow

@@ -30,7 +30,7 @@ def no_steps(monkeypatch):
         raise AssertionError("simulate ran a step before rejecting its input")
 
     # every runner the adjoint policies have: the host's while loop (_advance) and the scans under jit / grad
-    for runner in ("_advance", "_jit_chunk", "_jit_checkpointed_chunk"):
+    for runner in ("_advance", "_jit_chunk", "_jit_checkpointed_blocks"):
         monkeypatch.setattr(adjoint_module, runner, stepped)
 
 
