@@ -5,6 +5,7 @@ __version__ = "0.1.0"
 from . import analytic as analytic
 from . import damping as damping
 from . import scenes as scenes
+from .adjoint import Bounded as Bounded
 from .adjoint import Checkpointed as Checkpointed
 from .adjoint import Plain as Plain
 from .adjoint import make_step as make_step

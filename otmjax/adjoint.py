@@ -218,7 +218,90 @@ class Checkpointed(AbstractAdjoint):
         return run
 
 
-ADJOINTS = {"plain": Plain, "checkpointed": Checkpointed}
+def critical_bound(model, params) -> float:
+    """The CFL bound on the host: ``Bounded`` moves dt with the diffusion bound only."""
+    from .timestep import critical_time_step
+
+    try:
+        return critical_time_step(model.scene, params)
+    except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
+        raise ValueError("Bounded chooses dt in the graph from the diffusion bound only: the CFL bound's fields "
+                         "(E, nu, n0, rho_s, rho_w, Kw) must not be traced; pass a fixed dt to fit them") from None
+
+
+def bounded_blocks(model, params, state, t_span, block, capacity, dt_factor, dt_crit):
+    """(chunks to run, chunks the bound asks for, dt) of a ``Bounded`` run over ``t_span`` seconds: dt_factor ×
+    the smaller of the CFL bound ``dt_crit`` and the diffusion bound at these params (traced), the step count
+    rounded up to whole chunks of ``block`` steps and capped at ``capacity`` chunks. JAX scalars; not
+    differentiated (a step count)."""
+    from .timestep import diffusion_eigenvalue
+
+    lam = diffusion_eigenvalue(model, params, state)
+    bound = dt_factor * jnp.minimum(dt_crit, jnp.where(lam > 0, 2.0 / jnp.where(lam > 0, lam, 1.0), jnp.inf))
+    needed = jnp.ceil(t_span / (block * bound) - 1e-9).astype(jnp.int32)
+    blocks = jnp.clip(needed, 1, capacity)
+    return blocks, needed, jnp.asarray(t_span / (blocks * block), state.t.dtype)
+
+
+def _bounded_run(integrator, model, params, state, dt_cap, n, block, dt_factor, dt_crit, save=None):
+    """The ``Bounded`` run: ``n`` steps' worth of chunks of ``block`` steps in one scan; the first chunks, as
+    many as this call's bound asks for, run (checkpointed), the others are skipped (``lax.cond``): their
+    records repeat the last one with the clock going on past the end, so interpolating in time reads the
+    run."""
+    capacity = -(-n // block)
+    blocks, _, dt = bounded_blocks(model, params, state, n * dt_cap, block, capacity, dt_factor, dt_crit)
+
+    def run(s, i):
+        return _checkpointed_chunk(integrator, model, params, s, dt, block, save)
+
+    def hold(s, i):
+        rec = record(model, params, s, save)
+        rec = jax.tree_util.tree_map(lambda r: jnp.broadcast_to(r, (block,) + jnp.shape(r)), rec)
+        times = s.t + dt * ((i - blocks) * block + jnp.arange(1, block + 1, dtype=s.t.dtype))
+        return s, (times, *rec[1:])
+
+    s, rec = jax.lax.scan(lambda s, i: jax.lax.cond(i < blocks, run, hold, s, i), state, jnp.arange(capacity))
+    return s, jax.tree_util.tree_map(lambda r: r.reshape((capacity * block,) + r.shape[2:]), rec)
+
+
+_jit_bounded_run = eqx.filter_jit(_bounded_run)
+
+
+class Bounded(AbstractAdjoint):
+    """dt chosen in the graph at each run's parameters, without recompiling: for fits whose iterates move
+    the diffusion bound (k, τ0; ``calibrate`` uses it when no dt is given). The run is compiled for
+    ``max_steps`` (pass ``dt = t_span / max_steps`` to ``simulate``: the smallest dt it may take) as chunks
+    of ``block`` steps; each run takes dt_factor × its own bound, its step count rounded up to whole chunks,
+    and skips the chunks it does not need, so a run needing a tenth of the steps costs about a tenth.
+    Reverse mode as ``Checkpointed(block)``. Traced runs only; ``final.step`` is the steps it took, and
+    ``bounded_blocks`` says how many chunks the bound asked for (more than the capacity: dt above the bound).
+    """
+
+    block: int | None = eqx.field(static=True, default=None)
+    dt_factor: float = eqx.field(static=True, default=0.8)
+
+    def chunk_length(self, n_steps, chunk):
+        return self.block or max(1, math.isqrt(n_steps))
+
+    def loop_length(self, n_steps, chunk, traced):
+        return n_steps
+
+    def runner(self, traced, capacity, save, meter=None, chunk=None):
+        if not traced:
+            raise ValueError("Bounded is for traced runs (jit / grad: calibrate); a concrete run chooses its "
+                             "own dt (dt=None)")
+        if save is not None and save.every != 1:
+            raise ValueError("Bounded records every step (SaveAt(every=1))")
+        block = chunk or self.chunk_length(0, None)
+
+        def run(integ, model, params, state, dt, n):
+            return _jit_bounded_run(integ, model, params, state, dt, n, block, self.dt_factor,
+                                    critical_bound(model, params), save)
+
+        return run
+
+
+ADJOINTS = {"plain": Plain, "checkpointed": Checkpointed, "bounded": Bounded}
 
 
 def get(adjoint) -> AbstractAdjoint:

@@ -19,6 +19,7 @@ import numpy as np
 import optax
 
 from . import leastsquares
+from .adjoint import Bounded
 from .checks import check_name
 from .params import _RANGES, Params, field_names
 from .params import _check_name as check_parameter_name
@@ -78,7 +79,7 @@ class CalibrationResult(eqx.Module):
 
     def write_h5(self, path, *, start=None, overwrite: bool = False) -> None:
         """Write the fit to an HDF5 file (whole or not at all): attributes fit, method, report; /fitted and
-        /start/<name>; /loss_history, /param_history/<name>; /predicted/<series>; and with ``confidence``
+        /start/<name>; /loss_history, /param_history/<name>, /dt_history (Adam); /predicted/<series>; and with ``confidence``
         /confidence/{covariance, correlation, eigenvalues, eigenvectors} (θ coordinates, the fitted fields
         in the ``fit`` order), /confidence/standard_errors/<name>, /confidence/intervals/<name> (low, high),
         attributes level, dof, residual_variance, report."""
@@ -95,6 +96,8 @@ class CalibrationResult(eqx.Module):
                     f[f"start/{name}"] = float(start.get(name))
                 f[f"param_history/{name}"] = np.asarray(self.param_history[name])
             f["loss_history"] = np.asarray(self.loss_history)
+            if len(self.info.get("dt_history", ())):  # each iterate's dt (Adam, dt not given: its own bound)
+                f["dt_history"] = np.asarray(self.info["dt_history"])
             for series_name, values in self.predicted.items():
                 f[f"predicted/{series_name}"] = np.asarray(values)
             conf = self.confidence
@@ -166,9 +169,12 @@ def calibrate(
         loss: ``loss(predicted, observed) -> scalar``, both ``{probe name: pw at the data times}``
             (default ``probe_loss``).
         sim_kwargs: passed to ``simulate`` (dt, integrator, stabilization, ...); ``t_end`` defaults
-            to the last data time. dt defaults to simulate's choice at the start and at the upper bounds
-            (a larger k or τ0 lowers the diffusion bound); fitting a field the CFL bound depends on (E,
-            nu, n0, rho_s, rho_w, Kw) needs an explicit ``dt``.
+            to the last data time. Without ``dt``, Adam's iterates each run at ``dt_factor`` × their own
+            bound (``adjoint.Bounded``: a larger k or τ0 lowers the diffusion bound), compiled once for
+            the steps the start and the upper bounds need (again, for more, only if an iterate without an
+            upper bound needs more; ``info["dt_history"]``, ``info["compilations"]``); the least-squares
+            methods run every iterate at the dt of the start and the upper bounds. Fitting a field the CFL
+            bound depends on (E, nu, n0, rho_s, rho_w, Kw) needs an explicit ``dt``.
         tol: stop early once an optimizer step moves no coordinate by more than ``tol`` (a relative
             change of the value: coordinates are log values or values in units of the start); for the
             least-squares methods their relative and absolute tolerance (default 1e-8).
@@ -193,35 +199,52 @@ def calibrate(
     unknown = sorted(set(weights or {}) - set(observed))
     if unknown:
         raise ValueError(f"weights name series {unknown} that are not in data (its series: {sorted(observed)})")
+    per_iterate = "dt" not in (sim_kwargs or {})  # then each iterate's run takes its own dt
+    factor = (sim_kwargs or {}).get("dt_factor", 0.8)
     kwargs, coords = run_setup(scene, params, fit, t_data, sim_kwargs, log_space, bounds)
     if method != "adam":
         return leastsquares.fit(scene, params, coords, observed, t_data, kwargs, weights=weights, noise=noise,
                                 method=method, steps=steps, tol=tol, level=level, robust=robust)
     loss = loss or (lambda predicted, observed: probe_loss(predicted, observed, weights))
-
-    def objective(theta):
-        res = traced_run(scene, coords.params(params, theta), **kwargs)
-        predicted = {name: interpolate_history(res.times, series(res, name), t_data[name]) for name in observed}
-        return loss(predicted, observed), (predicted, res.final.status, res.final.failed_step)
-
     optimizer = optimizer or default_optimizer()
-    value_and_grad = jax.value_and_grad(objective, has_aux=True)
 
-    @jax.jit
-    def iterate(theta, opt_state):  # one compiled program: loss, gradient, optimizer step, projection
-        (value, (predicted, status, failed_step)), grad = value_and_grad(theta)
-        updates, opt_state = optimizer.update(grad, opt_state, theta)
-        return value, predicted, grad, coords.project(optax.apply_updates(theta, updates)), opt_state, (status, failed_step)
+    def compile_iterate(max_steps):
+        """One compiled program: loss, gradient, optimizer step, projection. With ``max_steps`` (dt not
+        given) each iterate's run takes dt from its own bound (``adjoint.Bounded``), in chunks of ~√max_steps
+        steps, up to ``max_steps`` steps: an iterate needing a tenth of the steps costs about a tenth."""
+        run_kwargs = dict(kwargs)
+        if max_steps:
+            run_kwargs.update(dt=kwargs["t_end"] / max_steps, adjoint=Bounded(block=math.isqrt(max_steps) or 1,
+                                                                              dt_factor=factor))
+
+        def objective(theta):
+            res = traced_run(scene, coords.params(params, theta), **run_kwargs)
+            predicted = {name: interpolate_history(res.times, series(res, name), t_data[name]) for name in observed}
+            return loss(predicted, observed), (predicted, res.final.status, res.final.failed_step, res.final.step)
+
+        value_and_grad = jax.value_and_grad(objective, has_aux=True)
+
+        @jax.jit
+        def iterate(theta, opt_state):
+            (value, (predicted, status, failed_step, n)), grad = value_and_grad(theta)
+            updates, opt_state = optimizer.update(grad, opt_state, theta)
+            return (value, predicted, grad, coords.project(optax.apply_updates(theta, updates)), opt_state,
+                    (status, failed_step), n)
+
+        return iterate
 
     start = time.perf_counter()
-    trace = _descend(iterate, coords, optimizer, steps, tol, kwargs["dt"])
+    trace = _descend(compile_iterate, coords, optimizer, steps, tol, kwargs, scene, params, per_iterate)
     wall = time.perf_counter() - start
     losses = np.array(trace["losses"])
     best = int(np.argmin(losses)) if losses.size else 0
     best_theta = trace["thetas"][best] if losses.size else coords.start
     history = {name: np.array([float(coords.value(t, j)) for t in trace["thetas"]]) for j, name in enumerate(fit)}
-    info = {"t_end": kwargs["t_end"], "dt": kwargs["dt"], "steps_run": len(losses) - 1, "best_step": best,
-            "wall_time_s": wall, "log_space": coords.log_names}
+    info = {"t_end": kwargs["t_end"], "dt": trace["dts"][best] if trace["dts"] else kwargs["dt"],
+            "steps_run": len(losses) - 1, "best_step": best, "wall_time_s": wall, "log_space": coords.log_names,
+            "dt_per_iterate": per_iterate, "dt_history": tuple(trace["dts"]), "max_steps": trace["max_steps"],
+            "iterate_wall_s": tuple(trace["walls"]),
+            "compilations": trace["compilations"]}
     return CalibrationResult(coords.params(params, jnp.asarray(best_theta)), losses, np.array(trace["norms"]),
                              history, trace["best_predicted"], trace["start_predicted"], fit, trace["report"], info)
 
@@ -244,15 +267,35 @@ def run_setup(scene, params, fit, t_data, sim_kwargs, log_space, bounds):
     return kwargs, coords
 
 
-def _descend(iterate, coords, optimizer, steps, tol, dt) -> dict:
-    """The optimizer loop: losses, gradient norms and iterates θ at each evaluated iterate, the predicted
-    curves at the start and at the best iterate, and a report if it stopped on a run that failed a check
-    (``State.status``: its step and check named) or a non-finite loss."""
+def _descend(compile_iterate, coords, optimizer, steps, tol, kwargs, scene, params, per_iterate) -> dict:
+    """The optimizer loop: losses, gradient norms, iterates θ and their runs' dt at each evaluated iterate,
+    the predicted curves at the start and at the best iterate, and a report if it stopped on a run that
+    failed a check (``State.status``: its step and check named) or a non-finite loss.
+
+    With ``per_iterate`` the program is compiled for the steps the start and the upper bounds need
+    (``run_setup``'s dt); an iterate whose run took all of them may have needed more (a bound not given):
+    its bound is then measured on the host and, if it asks for more, the program is compiled again for
+    1.5 × that and the iterate evaluated again."""
+    t_end = kwargs["t_end"]
+    max_steps = max(1, math.ceil(t_end / kwargs["dt"] - 1e-9)) if per_iterate else None
+    iterate = compile_iterate(max_steps)
     theta = coords.project(coords.start)
     opt_state = optimizer.init(theta)
-    out = {"losses": [], "norms": [], "thetas": [], "start_predicted": {}, "best_predicted": {}, "report": None}
-    for i in range(steps + 1):
-        value, predicted, grad, new_theta, new_state, (status, failed_step) = iterate(theta, opt_state)
+    out = {"losses": [], "norms": [], "thetas": [], "dts": [], "walls": [], "start_predicted": {},
+           "best_predicted": {}, "report": None, "compilations": 1}
+    i = 0
+    while i <= steps:
+        clock = time.perf_counter()
+        value, predicted, grad, new_theta, new_state, (status, failed_step), n = iterate(theta, opt_state)
+        n = int(n)  # waits for the iterate
+        if per_iterate and n >= max_steps:  # at the cap: did this iterate's bound ask for more?
+            need = math.ceil(t_end / time_step(scene, [coords.params(params, jnp.asarray(theta))], {}) - 1e-9)
+            if need > max_steps:
+                max_steps = math.ceil(1.5 * need)
+                iterate = compile_iterate(max_steps)
+                out["compilations"] += 1
+                continue
+        dt = t_end / n if per_iterate else kwargs["dt"]
         value, grad = float(value), np.asarray(grad)
         if int(status):  # even where the loss is finite: it is the loss of a run that went wrong
             out["report"] = (f"the run at optimizer step {i} ({coords.describe(theta)}) diverged at step "
@@ -271,9 +314,13 @@ def _descend(iterate, coords, optimizer, steps, tol, dt) -> dict:
         out["losses"].append(value)
         out["norms"].append(float(np.linalg.norm(grad)))
         out["thetas"].append(np.asarray(theta))
+        out["dts"].append(dt)
+        out["walls"].append(time.perf_counter() - clock)
         if i == steps or (tol is not None and i > 0 and np.max(np.abs(out["thetas"][-1] - out["thetas"][-2])) < tol):
             break
         theta, opt_state = new_theta, new_state
+        i += 1
+    out["max_steps"] = max_steps
     return out
 
 

@@ -29,14 +29,20 @@ def diffusion_time_step(model, params: Params, state, iterations: int = 40) -> f
     stabilization adds, α = τ0 h/(ρVc)), by power iteration on the initial state's operators. High
     permeability (k ≳ 1e-3 m/s) or a compact LME (large γ) can make it stricter than the CFL bound.
     """
+    lam = float(diffusion_eigenvalue(model, params, state, iterations))
+    return math.inf if lam == 0.0 else 2.0 / lam
+
+
+def diffusion_eigenvalue(model, params: Params, state, iterations: int = 40):
+    """``diffusion_time_step``'s λ_max as a JAX scalar: traceable, so a traced k or τ0 gives a traced bound
+    (``adjoint.Bounded`` chooses each run's dt from it in the graph). Not differentiated: a step count."""
     sc = model.scene
     pp = regions.point_params(sc, params)
     coeff = pp.kappa + 0.0 * state.n + model.stabilization.laplacian_coefficient(model, pp, state)
     free = ~jnp.asarray(sc.drained)
     p0 = jnp.where(free, jnp.asarray(np.random.default_rng(0).standard_normal(sc.n_nodes)), 0.0)
-    lam = float(_power_iteration(coeff, Stencil(state.nbr, state.mask, state.N, state.dN, sc.n_nodes),
-                                 state.volume, state.storage, free, p0, iterations))
-    return math.inf if lam == 0.0 else 2.0 / lam
+    return jax.lax.stop_gradient(_power_iteration(coeff, Stencil(state.nbr, state.mask, state.N, state.dN, sc.n_nodes),
+                                                  state.volume, state.storage, free, p0, iterations))
 
 
 @partial(jax.jit, static_argnums=(6,))

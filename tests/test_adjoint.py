@@ -12,7 +12,7 @@ from otmjax.adjoint import Checkpointed, Plain, get, make_step, probe_values
 def test_policies_by_name_and_bad_ones_refused():
     assert isinstance(get(None), Plain) and isinstance(get("checkpointed"), Checkpointed)
     assert get("checkpointed").chunk_length(10_000, 2000) == 100  # √steps
-    with pytest.raises(ValueError, match=r"valid names are \['checkpointed', 'plain'\]"):
+    with pytest.raises(ValueError, match=r"valid names are \['bounded', 'checkpointed', 'plain'\]"):
         get("foo")
 
 
@@ -35,3 +35,32 @@ def test_a_loop_of_ones_own_over_make_step_gives_simulates_numbers():
     np.testing.assert_allclose(np.asarray(pw), [float(r["pw"][-1]) for r in res.probes.values()], rtol=1e-9,
                                atol=1e-12 * float(params.load))
     assert int(final.status) == 0 and int(final.step) == n
+
+
+def test_bounded_takes_each_runs_own_dt_in_one_program():
+    # k = 1e-2 and 1e-1 m/s on the calibration column (Kw = 1e7): the diffusion bound sets dt (0.72 and
+    # 0.095 ms against CFL 1.26 ms), so a run compiled for 2,000 steps takes 220 and 1,600 of them
+    from otmjax.loads import Ramp
+    from otmjax.scenes.column import terzaghi_params
+    from otmjax.sweep import time_step, traced_run
+
+    params = terzaghi_params().replace(Kw=1e7)
+    scene = scenes.column(params, height=2.0, width=0.5, spacing=0.25, probe_depths=(0.5, 1.0),
+                          load_history=Ramp(0.05), name="bounded-column")
+    t_end, cap = 0.15, 2000
+    run = jax.jit(lambda k: traced_run(scene, params.replace(k=k), t_end=t_end, dt=t_end / cap,
+                                       adjoint=otmjax.Bounded(block=20)))
+    for k in (1e-2, 1e-1):
+        res = run(k)
+        steps = int(res.final.step)
+        bound = time_step(scene, [params.replace(k=k)], {})  # 0.8 × the smaller bound, on the host
+        # dt = t_end / steps is the bound rounded down to whole chunks of 20 steps (the power iteration is
+        # the host's, so equal to round-off)
+        assert t_end / steps <= bound * (1 + 1e-9) and bound < t_end / (steps - 20), (k, steps, bound)
+        assert abs(float(res.final.t) - t_end) < 1e-12
+        fixed = traced_run(scene, params.replace(k=k), t_end=t_end, dt=t_end / steps)
+        for name, rec in fixed.probes.items():  # the same run as one at that dt (measured ≤ 2.3e-11 Pa apart)
+            np.testing.assert_allclose(np.asarray(res.probes[name]["pw"][:steps]), np.asarray(rec["pw"]),
+                                       rtol=1e-9, atol=1e-9)
+        assert np.all(np.diff(np.asarray(res.times)) > 0)  # skipped chunks' records go on past t_end
+    assert run._cache_size() == 1  # one compilation for both

@@ -128,3 +128,23 @@ def test_an_iterate_whose_run_diverges_is_named_with_its_step_and_check():
     assert result.info["steps_run"] == -1  # it stopped at the first evaluation
     assert (f"the run at optimizer step 0 (tau0 = 0.5) diverged at step {ref['step']}, "
             f"t = {ref['step'] * dt:.6g} s: the {ref['check']} check failed") in result.report
+
+
+@pytest.mark.slow  # ~25 s: 20 Adam iterations, the first runs 1,600 steps
+def test_each_iterate_runs_at_its_own_time_step():
+    # k = 1e-2 m/s: the diffusion bound sets dt (0.72 ms at the truth, 0.095 ms at a start 10× high), so the
+    # start's dt would cost 7.5× the steps the truth needs in every iteration
+    true = TRUE.replace(k=1e-2)
+    dt = time_step(SCENE, [true], {})
+    res = jax.jit(lambda k: traced_run(SCENE, true.replace(k=k), t_end=T_END, dt=dt))(true.k)
+    data = {name: (np.asarray(res.times), np.asarray(rec["pw"])) for name, rec in res.probes.items()}
+    fit = calibrate(SCENE, true.replace(k=1e-1), data, fit=("k",), steps=20, bounds={"k": (1e-3, 1e-1)})
+    dts = fit.info["dt_history"]
+    start_bound = time_step(SCENE, [true.replace(k=1e-1)], {})
+    assert dts[0] <= start_bound and dts[0] > 0.9 * start_bound  # the start at its bound, in whole chunks
+    # the fitted iterate at its own, 6.7× larger (0.643 ms: the truth's bound, rounded down to 40-step chunks)
+    assert dts[fit.info["best_step"]] > 5 * dts[0]
+    assert fit.info["compilations"] == 1  # compiled once, for the start's 1,600 steps
+    # data at dt = 0.72 ms, the fit's runs at 0.64: measured -0.04 % after 30 iterations (-0.19 % with the
+    # start's dt fixed); 1 % is the bar
+    assert abs(float(fit.params.k) / 1e-2 - 1) < 0.01, fit.param_history["k"]
