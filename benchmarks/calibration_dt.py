@@ -1,5 +1,6 @@
 """Calibration from a start 10× off with each iterate at its own time step (``adjoint.Bounded``, the default
-when no dt is given) against one dt fixed at the start's bound (what calibrate did before).
+when no dt is given) against one dt fixed at the start's bound (what calibrate did before), each with
+Adam's gradient by forward mode (the default for ≤ 4 fields) and by reverse mode.
 
 Run ``python -m benchmarks.calibration_dt``; writes benchmarks/results/calibration_dt.json.
 
@@ -38,10 +39,15 @@ def main(steps: int = 30):
     start = true.replace(k=1e-1)
     dt_start = time_step(scene, [start], {})
     rows = []
-    for label, sim_kwargs in (("per-iterate dt (Bounded)", None), ("dt fixed at the start's bound", {"dt": dt_start})):
+    cases = (("per-iterate dt, forward-mode gradient", None, "forward"),
+             ("per-iterate dt, reverse mode", None, "reverse"),
+             ("dt fixed at the start's bound, forward", {"dt": dt_start}, "forward"),
+             ("dt fixed at the start's bound, reverse", {"dt": dt_start}, "reverse"))
+    for label, sim_kwargs, gradient in cases:
         load = load_average()[0]
         clock = time.perf_counter()
-        fit = calibrate(scene, start, data, fit=("k",), steps=steps, bounds={"k": (1e-3, 1e-1)}, sim_kwargs=sim_kwargs)
+        fit = calibrate(scene, start, data, fit=("k",), steps=steps, bounds={"k": (1e-3, 1e-1)}, sim_kwargs=sim_kwargs,
+                        gradient=gradient)
         wall = time.perf_counter() - clock
         dts = np.asarray(fit.info["dt_history"]) if len(fit.info.get("dt_history", ())) else np.full(
             len(fit.loss_history), dt_start)
@@ -52,7 +58,7 @@ def main(steps: int = 30):
                "steps_total": int(np.sum(np.round(t_end / dts))), "dt_first": float(dts[0]), "dt_last": float(dts[-1]),
                "compilations": fit.info.get("compilations", 1), "load_average_1min": load}
         rows.append(row)
-        print(f"{label:>30}: {wall:6.1f} s total, the first iterate {row['first_iterate_s']:.1f} s (compiling), "
+        print(f"{label:>40}: {wall:6.1f} s total, the first iterate {row['first_iterate_s']:.1f} s (compiling), "
               f"then {row['per_iteration_s']:.3f} s per iteration, "
               f"k {row['k']:.5g} ({100 * row['k_error']:+.3f} %), {row['steps_total']} steps in "
               f"{row['iterations']} runs, dt {row['dt_first']:.3g} -> {row['dt_last']:.3g} s, "

@@ -1,8 +1,8 @@
 """``calibrate``: fit Params to measured pore-pressure histories by gradient descent through whole runs.
 
 The loss compares simulated probe histories, interpolated onto the data times, with the data; its
-gradient with respect to the fitted fields comes from reverse mode through ``simulate`` (jitted once and
-reused across optimizer steps); ``optax`` takes the steps. Positive fields are optimized in log space,
+gradient with respect to the fitted fields comes from forward mode (a few fields) or reverse mode through
+``simulate`` (jitted once and reused across optimizer steps); ``optax`` takes the steps. Positive fields are optimized in log space,
 the others in units of their starting value, so one learning rate suits all of them.
 """
 
@@ -32,6 +32,9 @@ from .timestep import critical_time_step
 
 # Fields the CFL bound h/Vc depends on: fitting one needs a fixed dt (the bound would move under the fit).
 CFL_FIELDS = ("E", "nu", "n0", "rho_s", "rho_w", "Kw")
+# Adam's gradient by forward mode up to this many fitted fields (``gradient="auto"``): measured below
+# (benchmarks/calibration_dt.py) against reverse mode on the 16-point column.
+FORWARD_FIELDS = 4
 # Fields that fix static data of the run (the neighbour table is sized from gamma_lme): not fittable.
 STATIC_FIELDS = ("gamma_lme",)
 
@@ -147,6 +150,7 @@ def calibrate(
     noise: Mapping | None = None,
     level: float = 0.95,
     robust: str | None = None,
+    gradient: str = "auto",
 ) -> CalibrationResult:
     """Fit the fields ``fit`` of ``params`` so that ``scene``'s probe histories match ``data``.
 
@@ -188,6 +192,9 @@ def calibrate(
         robust: "huber" (least squares, with ``noise``): the Huber loss, quadratic within 1.345 σ and
             linear beyond, so outliers pull the fit less (the covariance then is the Gauss-Newton one
             of the robust residuals).
+        gradient: how Adam's gradient is computed: "forward" (one forward-mode tangent per fitted field,
+            memory independent of the run's length), "reverse" (reverse mode, checkpointed when each
+            iterate takes its own dt), or "auto" (default): forward for up to ``FORWARD_FIELDS`` fields.
     Returns:
         ``CalibrationResult``.
     """
@@ -207,6 +214,9 @@ def calibrate(
                                 method=method, steps=steps, tol=tol, level=level, robust=robust)
     loss = loss or (lambda predicted, observed: probe_loss(predicted, observed, weights))
     optimizer = optimizer or default_optimizer()
+    if gradient not in ("auto", "forward", "reverse"):
+        raise ValueError(f"gradient = {gradient!r}: use 'auto', 'forward' or 'reverse'")
+    forward = gradient == "forward" or (gradient == "auto" and len(fit) <= FORWARD_FIELDS)
 
     def compile_iterate(max_steps):
         """One compiled program: loss, gradient, optimizer step, projection. With ``max_steps`` (dt not
@@ -222,7 +232,15 @@ def calibrate(
             predicted = {name: interpolate_history(res.times, series(res, name), t_data[name]) for name in observed}
             return loss(predicted, observed), (predicted, res.final.status, res.final.failed_step, res.final.step)
 
-        value_and_grad = jax.value_and_grad(objective, has_aux=True)
+        if forward:
+            def value_and_grad(theta):  # one tangent per field: the primal run is shared, not batched
+                def tangent(v):
+                    return jax.jvp(objective, (theta,), (v,), has_aux=True)
+
+                value, slopes, aux = jax.vmap(tangent, out_axes=(None, 0, None))(jnp.eye(theta.size, dtype=theta.dtype))
+                return (value, aux), slopes
+        else:
+            value_and_grad = jax.value_and_grad(objective, has_aux=True)
 
         @jax.jit
         def iterate(theta, opt_state):
@@ -234,7 +252,7 @@ def calibrate(
         return iterate
 
     start = time.perf_counter()
-    trace = _descend(compile_iterate, coords, optimizer, steps, tol, kwargs, scene, params, per_iterate)
+    trace = _descend(compile_iterate, coords, optimizer, steps, tol, kwargs, scene, params, per_iterate, factor)
     wall = time.perf_counter() - start
     losses = np.array(trace["losses"])
     best = int(np.argmin(losses)) if losses.size else 0
@@ -243,7 +261,7 @@ def calibrate(
     info = {"t_end": kwargs["t_end"], "dt": trace["dts"][best] if trace["dts"] else kwargs["dt"],
             "steps_run": len(losses) - 1, "best_step": best, "wall_time_s": wall, "log_space": coords.log_names,
             "dt_per_iterate": per_iterate, "dt_history": tuple(trace["dts"]), "max_steps": trace["max_steps"],
-            "iterate_wall_s": tuple(trace["walls"]),
+            "iterate_wall_s": tuple(trace["walls"]), "gradient": "forward" if forward else "reverse",
             "compilations": trace["compilations"]}
     return CalibrationResult(coords.params(params, jnp.asarray(best_theta)), losses, np.array(trace["norms"]),
                              history, trace["best_predicted"], trace["start_predicted"], fit, trace["report"], info)
@@ -267,7 +285,7 @@ def run_setup(scene, params, fit, t_data, sim_kwargs, log_space, bounds):
     return kwargs, coords
 
 
-def _descend(compile_iterate, coords, optimizer, steps, tol, kwargs, scene, params, per_iterate) -> dict:
+def _descend(compile_iterate, coords, optimizer, steps, tol, kwargs, scene, params, per_iterate, factor) -> dict:
     """The optimizer loop: losses, gradient norms, iterates θ and their runs' dt at each evaluated iterate,
     the predicted curves at the start and at the best iterate, and a report if it stopped on a run that
     failed a check (``State.status``: its step and check named) or a non-finite loss.
@@ -279,6 +297,8 @@ def _descend(compile_iterate, coords, optimizer, steps, tol, kwargs, scene, para
     t_end = kwargs["t_end"]
     max_steps = max(1, math.ceil(t_end / kwargs["dt"] - 1e-9)) if per_iterate else None
     iterate = compile_iterate(max_steps)
+    if per_iterate:
+        steps_needed = _steps_needed(scene, params, kwargs, factor)
     theta = coords.project(coords.start)
     opt_state = optimizer.init(theta)
     out = {"losses": [], "norms": [], "thetas": [], "dts": [], "walls": [], "start_predicted": {},
@@ -289,7 +309,7 @@ def _descend(compile_iterate, coords, optimizer, steps, tol, kwargs, scene, para
         value, predicted, grad, new_theta, new_state, (status, failed_step), n = iterate(theta, opt_state)
         n = int(n)  # waits for the iterate
         if per_iterate and n >= max_steps:  # at the cap: did this iterate's bound ask for more?
-            need = math.ceil(t_end / time_step(scene, [coords.params(params, jnp.asarray(theta))], {}) - 1e-9)
+            need = steps_needed(coords.params(params, jnp.asarray(theta)))
             if need > max_steps:
                 max_steps = math.ceil(1.5 * need)
                 iterate = compile_iterate(max_steps)
@@ -322,6 +342,25 @@ def _descend(compile_iterate, coords, optimizer, steps, tol, kwargs, scene, para
         i += 1
     out["max_steps"] = max_steps
     return out
+
+
+def _steps_needed(scene, params, kwargs, factor):
+    """``params -> steps`` a run at dt_factor × its bound needs (``adjoint.Bounded``'s choice, on the host): the
+    model and first state built once (only k and τ0 move the bound here), the power iteration per call."""
+    from . import stabilization as _stabilization
+    from .step import build_model, initial_state
+    from .sweep import _SIMULATE_DEFAULTS
+    from .timestep import diffusion_eigenvalue
+
+    model = build_model(scene, params, _stabilization.get(kwargs.get("stabilization", _SIMULATE_DEFAULTS["stabilization"])))
+    state, dt_crit = initial_state(model, params), critical_time_step(scene, params)
+
+    def steps(p):
+        lam = float(diffusion_eigenvalue(model, p, state))
+        bound = factor * min(dt_crit, 2.0 / lam if lam > 0 else math.inf)
+        return math.ceil(kwargs["t_end"] / bound - 1e-9)
+
+    return steps
 
 
 def _check_fit(fit, scene):

@@ -32,7 +32,8 @@ def data():
 def test_recovers_k_from_ten_times_off(data):
     start = TRUE.replace(k=TRUE.k / 10)
     result = calibrate(SCENE, start, data, fit=("k",), steps=40, bounds={"k": (1e-5, 3e-3)})
-    # the bar; measured 3e-7 (first within 1 % at step 11, for good from step 20; default Adam)
+    # the bar; measured -4.8e-4: the fit's runs take their own dt (0.96 ms, the bound in whole chunks),
+    # the data's was 1.01 ms (with sim_kwargs={"dt": DT}: 6.8e-6; 3e-7 with reverse mode before, default Adam)
     assert abs(float(result.params.k) / float(TRUE.k) - 1) < 0.01, result.param_history["k"]
     k = result.param_history["k"]
     assert np.all((k >= 1e-5) & (k <= 3e-3))  # every iterate stayed within the bounds
