@@ -2,8 +2,8 @@
 
 The loss compares simulated probe histories, interpolated onto the data times, with the data; its
 gradient with respect to the fitted fields comes from forward mode (a few fields) or reverse mode through
-``simulate`` (jitted once and reused across optimizer steps); ``optax`` takes the steps. Positive fields are optimized in log space,
-the others in units of their starting value, so one learning rate suits all of them.
+``simulate`` (jitted once and reused across optimizer steps); ``optax`` takes the steps. Positive fields
+are optimized in log space, the others in units of their starting value, so one learning rate suits all.
 """
 
 from __future__ import annotations

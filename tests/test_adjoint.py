@@ -37,6 +37,7 @@ def test_a_loop_of_ones_own_over_make_step_gives_simulates_numbers():
     assert int(final.status) == 0 and int(final.step) == n
 
 
+@pytest.mark.slow  # ~20 s; calibrate's default test runs through Bounded in the default suite
 def test_bounded_takes_each_runs_own_dt_in_one_program():
     # k = 1e-2 and 1e-1 m/s on the calibration column (Kw = 1e7): the diffusion bound sets dt (0.72 and
     # 0.095 ms against CFL 1.26 ms), so a run compiled for 2,000 steps takes 220 and 1,600 of them
