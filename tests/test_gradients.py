@@ -87,9 +87,9 @@ def test_forward_mode_matches_reverse_mode(jvp, plain_grad):
 
 
 def test_checkpointed_reverse_mode_matches_plain(plain_grad):
-    # checkpointed chunks of 100 steps under jit (10 in one scan, then 40 more): each chunk keeps only its
-    # input state and recomputes its steps on the way back
-    grad = jax.jit(jax.grad(partial(loss, adjoint=otmjax.Checkpointed(100))))(X0)
+    # two checkpointed chunks of 520 steps under jit, in one scan: each chunk keeps only its input state and
+    # recomputes its steps on the way back (chunks and a rest: the slow eager test below)
+    grad = jax.jit(jax.grad(partial(loss, adjoint=otmjax.Checkpointed(len(REF["z=1"]) // 2))))(X0)
     # the same arithmetic, recomputed and fused differently: measured ≤ 2e-11 apart after 10³ steps
     np.testing.assert_allclose(np.asarray(grad), np.asarray(plain_grad), rtol=1e-8)
 
