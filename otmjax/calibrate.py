@@ -345,20 +345,18 @@ def _descend(compile_iterate, coords, optimizer, steps, tol, kwargs, scene, para
 
 
 def _steps_needed(scene, params, kwargs, factor):
-    """``params -> steps`` a run at dt_factor × its bound needs (``adjoint.Bounded``'s choice, on the host): the
-    model and first state built once (only k and τ0 move the bound here), the power iteration per call."""
+    """``params -> steps`` a run at dt_factor × its bound needs (``adjoint.Bounded``'s choice, in chunks of one
+    step, on the host): the model and first state built once (only k and τ0 move the bound here)."""
     from . import stabilization as _stabilization
+    from .adjoint import bounded_blocks
     from .step import build_model, initial_state
     from .sweep import _SIMULATE_DEFAULTS
-    from .timestep import diffusion_eigenvalue
 
     model = build_model(scene, params, _stabilization.get(kwargs.get("stabilization", _SIMULATE_DEFAULTS["stabilization"])))
     state, dt_crit = initial_state(model, params), critical_time_step(scene, params)
 
     def steps(p):
-        lam = float(diffusion_eigenvalue(model, p, state))
-        bound = factor * min(dt_crit, 2.0 / lam if lam > 0 else math.inf)
-        return math.ceil(kwargs["t_end"] / bound - 1e-9)
+        return int(bounded_blocks(model, p, state, kwargs["t_end"], 1, 2**30, factor, dt_crit)[1])
 
     return steps
 
