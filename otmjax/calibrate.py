@@ -19,7 +19,7 @@ import numpy as np
 import optax
 
 from . import leastsquares
-from .adjoint import Bounded
+from .adjoint import Bounded, bounded_blocks
 from .checks import check_name
 from .params import _RANGES, Params, field_names
 from .params import _check_name as check_parameter_name
@@ -27,7 +27,7 @@ from .regions import split_name
 from .scene import Scene
 from .series import QUANTITIES, RECORDS, interpolate_history, read_series_csv, series  # noqa: F401 (its API)
 from .series import check_data as _check_data
-from .sweep import time_step, traced_run
+from .sweep import _SIMULATE_DEFAULTS, time_step, traced_run
 from .timestep import critical_time_step
 
 # Fields the CFL bound h/Vc depends on: fitting one needs a fixed dt (the bound would move under the fit).
@@ -207,7 +207,7 @@ def calibrate(
     if unknown:
         raise ValueError(f"weights name series {unknown} that are not in data (its series: {sorted(observed)})")
     per_iterate = "dt" not in (sim_kwargs or {})  # then each iterate's run takes its own dt
-    factor = (sim_kwargs or {}).get("dt_factor", 0.8)
+    factor = (sim_kwargs or {}).get("dt_factor", _SIMULATE_DEFAULTS["dt_factor"])
     kwargs, coords = run_setup(scene, params, fit, t_data, sim_kwargs, log_space, bounds)
     if method != "adam":
         return leastsquares.fit(scene, params, coords, observed, t_data, kwargs, weights=weights, noise=noise,
@@ -348,9 +348,7 @@ def _steps_needed(scene, params, kwargs, factor):
     """``params -> steps`` a run at dt_factor × its bound needs (``adjoint.Bounded``'s choice, in chunks of one
     step, on the host): the model and first state built once (only k and τ0 move the bound here)."""
     from . import stabilization as _stabilization
-    from .adjoint import bounded_blocks
     from .step import build_model, initial_state
-    from .sweep import _SIMULATE_DEFAULTS
 
     model = build_model(scene, params, _stabilization.get(kwargs.get("stabilization", _SIMULATE_DEFAULTS["stabilization"])))
     state, dt_crit = initial_state(model, params), critical_time_step(scene, params)
