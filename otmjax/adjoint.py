@@ -319,7 +319,7 @@ def get(adjoint) -> AbstractAdjoint:
     return adjoint
 
 
-def make_step(scene, params, *, integrator="leapfrog", stabilization="adaptive", dtype=None):
+def make_step(scene, params, *, integrator="leapfrog", stabilization="auto", dtype=None):
     """``(init, step)`` for a loop of your own (as jax-md's ``simulate.nve``): ``init()`` is the state at rest,
     ``step(state, dt)`` the state one step later, health checks included (``state.status``). Both pure
     and jittable; ``step.model`` is the built model (probe weights, neighbour grid) for reading fields, and
@@ -331,7 +331,7 @@ def make_step(scene, params, *, integrator="leapfrog", stabilization="adaptive",
     from .step import build_model, initial_state
 
     integ = _integrators.get(integrator)
-    model = build_model(scene, params, _stabilization.get(stabilization))
+    model = build_model(scene, params, _stabilization.get(stabilization, scene, integ))
 
     def init():
         return initial_state(model, params, dtype)

@@ -19,6 +19,7 @@ import numpy as np
 import optax
 
 from . import leastsquares
+from . import stabilization as _stabilization
 from .adjoint import Bounded, bounded_blocks
 from .checks import check_name
 from .params import _RANGES, Params, field_names
@@ -137,7 +138,7 @@ def calibrate(
     params: Params,
     data: Mapping,
     *,
-    fit=("k", "tau0"),
+    fit=("k",),
     optimizer: optax.GradientTransformation | None = None,
     steps: int = 200,
     bounds: Mapping | None = None,
@@ -161,7 +162,7 @@ def calibrate(
             ``"reaction:base:y"`` (``Result.reactions``); the simulated history is linearly interpolated
             onto these times (exact at the run's step times).
         fit: names of Params fields to fit, ``"k@clay"`` for a region's own value (unknown names raise
-            with the valid list).
+            with the valid list); default ``("k",)``. ``"tau0"`` only where the run's stabilization adds α.
         weights: ``{series: weight}`` for the default loss (1 where not given).
         optimizer: an ``optax`` transformation (default ``default_optimizer()``), applied in optimizer
             coordinates: log(value) for ``log_space`` fields, value / |start| for the others.
@@ -200,6 +201,7 @@ def calibrate(
     """
     fit = (fit,) if isinstance(fit, str) else tuple(fit)
     _check_fit(fit, scene)
+    _stabilization.refuse_unused_tau0(fit, scene, sim_kwargs, "fit")
     observed, t_data = _check_data(scene, data)
     if method != "adam" or noise or robust:
         leastsquares.check(method, noise, tuple(observed), robust)
@@ -347,10 +349,11 @@ def _descend(compile_iterate, coords, optimizer, steps, tol, kwargs, scene, para
 def _steps_needed(scene, params, kwargs, factor):
     """``params -> steps`` a run at dt_factor × its bound needs (``adjoint.Bounded``'s choice, in chunks of one
     step, on the host): the model and first state built once (only k and τ0 move the bound here)."""
-    from . import stabilization as _stabilization
     from .step import build_model, initial_state
 
-    model = build_model(scene, params, _stabilization.get(kwargs.get("stabilization", _SIMULATE_DEFAULTS["stabilization"])))
+    stab = _stabilization.get(kwargs.get("stabilization", _SIMULATE_DEFAULTS["stabilization"]), scene,
+                              kwargs.get("integrator", _SIMULATE_DEFAULTS["integrator"]))
+    model = build_model(scene, params, stab)
     state, dt_crit = initial_state(model, params), critical_time_step(scene, params)
 
     def steps(p):

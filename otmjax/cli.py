@@ -39,8 +39,8 @@ def _parser():
                    "when resuming)")
     r.add_argument("--integrator", default=None, help="leapfrog | predictor-corrector (default: leapfrog, or "
                    "the scene file's)")
-    r.add_argument("--stabilization", default=None, help="adaptive | local | projection | stable-pairing | dme | none "
-                   "(default: adaptive, or the scene file's)")
+    r.add_argument("--stabilization", default=None, help="auto | plastic | adaptive | local | projection | stable-pairing | dme | "
+                   "none (default: auto, chosen per scene and said in the summary, or the scene file's)")
     r.add_argument("--unstabilized", action="store_true", help="stabilization none with the default integrator")
     r.add_argument("--tau0", type=float, default=None, help="stabilization factor τ0 of α = τ0 h/(ρ Vc)")
     r.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
@@ -129,7 +129,7 @@ def _main(argv=None) -> int:
         args.dt_factor = 0.8 if args.dt_factor is None else args.dt_factor
         _outputs(args)
         start = load_checkpoint(args.resume) if args.resume else None
-        stab = "none" if args.unstabilized else (args.stabilization or "adaptive")
+        stab = "none" if args.unstabilized else (args.stabilization or "auto")
         if args.record_every is None:
             t_end = scene.t_end if args.t_end is None else args.t_end
             record_every = _record_every(scene, params, args, t_end - (0.0 if start is None else start.state.t))
@@ -210,6 +210,8 @@ def _summary(scene, params, stab, res) -> None:
               else "interrupted" if info["interrupted"] is not None else "completed")
     print(f"{scene.name}: {info['steps_run']}/{info['n_steps']} steps of dt = {info['dt']:.4g} s in "
           f"{info['wall_time_s']:.2f} s ({info['integrator']}, {info['stabilization']}): {status}")
+    if info.get("stabilization_choice"):
+        print(f"stabilization auto -> {info['stabilization_choice']}")
     last = res.snapshots[-1] if res.snapshots else None
     if last is not None:
         pw = last["points_pw"]
@@ -268,8 +270,8 @@ def _add_calibrate_parser(sub):
     c.add_argument("scene", help="scene name; the scene (with --set) must be the one the data was recorded on")
     c.add_argument("--data", required=True, help="HDF5 file from `otmjax run --out` / otmjax.io.write_h5, or a CSV "
                    "file: header t,<series>,... (series: a probe name for pw, PROBE:settlement, PROBE:ux ...)")
-    c.add_argument("--fit", default="k,tau0", help="comma-separated Params fields to fit, k@clay for a region's "
-                   "(default k,tau0)")
+    c.add_argument("--fit", default="k", help="comma-separated Params fields to fit, k@clay for a region's "
+                   "(default k; tau0 only where the run is stabilized)")
     c.add_argument("--start", action="append", default=[], metavar="NAME=VALUE",
                    help="starting value of a fitted field (repeatable; default: the scene's value)")
     c.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",

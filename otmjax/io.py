@@ -83,6 +83,8 @@ def _write_h5(path, result, params, scene) -> None:
         for key in ("dt", "n_steps", "steps_run", "t_start", "first_step", "wall_time_s", "integrator",
                     "stabilization"):
             f.attrs[key] = info[key]
+        if info.get("stabilization_choice"):
+            f.attrs["stabilization_choice"] = info["stabilization_choice"]
         if params is not None:
             f.attrs["params"] = json.dumps(params.as_dict())
         if scene is not None:

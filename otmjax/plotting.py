@@ -6,7 +6,8 @@ import numpy as np
 
 
 def depth_profile(scene, snapshot, field="nodes_pw"):
-    """(depth, values) of a nodal field on the scene's vertical profile line, sorted by depth."""
+    """(depth, values) of a nodal field on the scene's vertical profile line, sorted by depth (``nodes_pw``:
+    the pw field at the nodes; ``nodes_pw_coefficients``: the LME coefficients)."""
     x0 = scene.profile_x if scene.profile_x is not None else float(np.median(scene.nodes[:, 0]))
     on = np.abs(scene.nodes[:, 0] - x0) < 1e-9 * max(1.0, abs(x0))
     top = scene.nodes[:, 1].max()
@@ -29,7 +30,9 @@ def field_profile(scene, params, snapshot, depth=201):
     n = len(depth)
     model = build_model(scene, params, get("none"))
     N, nbr = field_weights(scene, params, model.grid, np.stack([np.full(n, x0), top - depth], axis=1))
-    pw = np.einsum("qk,qk->q", np.asarray(N), np.asarray(snapshot["nodes_pw"])[np.asarray(nbr)])
+    # the coefficients (files written before the nodal field was added hold them as nodes_pw)
+    coefficients = snapshot["nodes_pw_coefficients" if "nodes_pw_coefficients" in snapshot else "nodes_pw"]
+    pw = np.einsum("qk,qk->q", np.asarray(N), np.asarray(coefficients)[np.asarray(nbr)])
     return depth, pw
 
 

@@ -146,10 +146,12 @@ def sample_posterior(scene, params, data: Mapping, *, fit=("k",), noise: Mapping
         raise ImportError("sample_posterior needs blackjax: pip install 'otmjax[bayes]' (or pip install blackjax)") from None
     from . import leastsquares
     from .calibrate import _check_data, _check_fit, interpolate_history, run_setup, series
+    from .stabilization import refuse_unused_tau0
     from .sweep import traced_run
 
     fit = (fit,) if isinstance(fit, str) else tuple(fit)
     _check_fit(fit, scene)
+    refuse_unused_tau0(fit, scene, sim_kwargs, "fit")
     observed, t_data = _check_data(scene, data)
     names = tuple(observed)
     if not noise:

@@ -323,7 +323,8 @@ def _run(r, table):
     for key, registry in (("integrator", integrators), ("stabilization", stabilization)):
         if key in run:
             try:
-                registry.get(run[key])
+                if run[key] != stabilization.AUTO:  # chosen per scene when it runs
+                    registry.get(run[key])
             except (ValueError, TypeError) as err:
                 raise r.error("run", key, str(err)) from None
     if "snapshot_times" in run:

@@ -31,7 +31,7 @@ from .params import validate as _validate_params
 from .runcontrol import Interrupts, warn_predicted_wall, warn_run_length
 from .scene import Scene
 from .state import State
-from .step import Model, build_model
+from .step import Model, build_model, node_field
 from .step import initial_state as _initial_state
 from .timestep import choose_time_step
 
@@ -40,11 +40,12 @@ class Result(eqx.Module):
     """What a run recorded. A pytree: ``jax.grad`` of a function of ``probes`` flows back to Params.
 
     ``times (n,)``; ``probes[name] = {"pw": (n,), "u": (n, d)}`` at every recorded step;
-    ``snapshots``: list of dicts (t, nodes_x, nodes_u, nodes_pw, points_x, points_pw, points_sigma_eff
+    ``snapshots``: list of dicts (t, nodes_x, nodes_u, nodes_pw (the pw field at the nodes),
+    nodes_pw_coefficients (the LME coefficients: the state's pw), points_x, points_pw, points_sigma_eff
     and points_sigma_total (P, d, d) [Pa, tension positive], points_J, points_eps_p); ``final``: the last
     ``State`` (pass it as ``simulate(initial_state=...)`` to go on);
-    ``info``: run metadata (dt, n_steps, t_start, first_step, wall time, integrator, stabilization,
-    diverged_at, report); ``saved``: what ``SaveAt(fn=...)`` recorded at the same steps as ``times``;
+    ``info``: run metadata (dt, n_steps, t_start, first_step, wall time, integrator, stabilization and,
+    for ``auto``, stabilization_choice (what it chose and why), diverged_at, report); ``saved``: what ``SaveAt(fn=...)`` recorded at the same steps as ``times``;
     ``plates[name] = {"displacement": (n,), "force": (n,)}`` of each rigid plate (``otmjax.plates``;
     under displacement control, ``otmjax.conditions.Motion``); ``reactions[name] (n, d)``: the force of
     the soil on each named constrained boundary (``Scene.supports``) on its constrained components.
@@ -98,10 +99,14 @@ def _throw_in_graph(res: Result) -> Result:
     return eqx.tree_at(lambda r: (r.times, r.probes, r.saved, r.plates, r.reactions), res, guarded)
 
 
-def _snapshot(model, s: State) -> dict:
+def _snapshot(run, s: State) -> dict:
+    model = run.model
     pw_p = model.stencil(s).interpolate(s.pw)
     return {
-        "t": float(s.t), "nodes_x": np.asarray(s.x), "nodes_u": np.asarray(s.u), "nodes_pw": np.asarray(s.pw),
+        "t": float(s.t), "nodes_x": np.asarray(s.x), "nodes_u": np.asarray(s.u),
+        # the field projected onto the nodes (``step.node_field``: what a nodal plot shows) and the LME
+        # coefficients (the state's pw)
+        "nodes_pw": np.asarray(node_field(model, s)), "nodes_pw_coefficients": np.asarray(s.pw),
         "points_x": np.asarray(s.xp), "points_pw": np.asarray(pw_p),
         # Cauchy stresses (tension positive) [Pa]: effective σ' and total σ = σ' − pw I
         "points_sigma_eff": np.asarray(s.sigma),
@@ -177,7 +182,7 @@ def simulate(
     dt: float | None = None,
     dt_factor: float = 0.8,
     integrator="leapfrog",
-    stabilization="adaptive",
+    stabilization="auto",
     snapshot_times=None,
     chunk: int = 2000,
     adjoint=None,
@@ -199,7 +204,9 @@ def simulate(
             is refused before the first step unless ``check_cfl=False``. The step is adjusted down so
             that a whole number of steps ends exactly at t_end.
         integrator: "leapfrog" (default, stable undrained) or "predictor-corrector" (the paper's), or an
-            integrator object. stabilization: "adaptive" (default), "local", "projection", "stable-pairing", "dme", "none".
+            integrator object. stabilization: "auto" (default: ``stabilization.choose`` per scene and
+            integrator, its reason in ``info["stabilization_choice"]``), "plastic", "adaptive", "local",
+            "projection", "stable-pairing", "dme", "none".
         saveat: ``SaveAt(times, every, fn)``: snapshot times, record cadence and a function of the state
             recorded beside the probes (``Result.saved``); ``snapshot_times`` and ``record_every`` are
             shorthands for its first two.
@@ -271,12 +278,14 @@ class _Run(NamedTuple):
     runner: Any
     meter: _progress.ProgressMeter
     warn_steps: int | None
+    stab_choice: str | None = None  # why ``auto`` chose ``stab``
 
 
 def _plan(scene, params, t_end, dt, dt_factor, integrator, stabilization, save, chunk, adjoint, check_cfl,
           dtype, initial_state, allow_changes, warn_steps, meter) -> _Run:
     """Check the inputs that need the model, build it and the first state, and choose dt and the chunks."""
-    integ, stab, adjoint = _integrators.get(integrator), _stabilization.get(stabilization), _adjoints.get(adjoint)
+    integ, adjoint = _integrators.get(integrator), _adjoints.get(adjoint)
+    stab = _stabilization.get(stabilization, scene, integ)
     t_end = float(scene.t_end if t_end is None else t_end)
     if not (t_end > 0 and math.isfinite(t_end)):
         raise ValueError(f"t_end = {t_end!r} must be > 0 s and finite")
@@ -326,7 +335,8 @@ def _plan(scene, params, t_end, dt, dt_factor, integrator, stabilization, save, 
     runner = adjoint.runner(traced, capacity, _saveat.SaveAt(fn=save.fn, every=every), in_graph, chunk=chunk)
     return _Run(scene, params, model, integ, stab, save, state, t0, dt, dt_crit, dt_diff, n_steps,
                 max(1, min(int(adjoint.loop_length(n_steps, chunk, traced)), n_steps)), capacity, snap_steps, traced,
-                runner, meter, warn_steps)
+                runner, meter, warn_steps,
+                _stabilization.choose(scene, integ)[1] if stabilization == _stabilization.AUTO else None)
 
 
 def _loop(run: _Run, stop) -> Result:
@@ -335,7 +345,7 @@ def _loop(run: _Run, stop) -> Result:
     first_step = int(state.step) if not _is_traced(state.step) else 0
     records, snapshots = [], []
     if 0 in run.snap_steps:
-        snapshots.append(_snapshot(run.model, state))
+        snapshots.append(_snapshot(run, state))
     step, report, diverged_at, interrupted = 0, None, None, None
     meter, start = run.meter, _time.perf_counter()
     meter.start(first_step, n_steps, run.t0, run.dt)
@@ -357,14 +367,14 @@ def _loop(run: _Run, stop) -> Result:
                     kept = _saveat.last_recorded_on(run.model, run.params, kept, state, run.save.fn)
                 records.append(kept)
                 step += k
-                snapshots.append(_snapshot(run.model, state))
+                snapshots.append(_snapshot(run, state))
                 break
         records.append(_saveat.thin(rec, first_step + step, every, first_step + n_steps))
         step += n
         if run.traced:  # snapshots, progress and interrupts are the host's
             continue
         if step in run.snap_steps:
-            snapshots.append(_snapshot(run.model, state))
+            snapshots.append(_snapshot(run, state))
         meter.update(first_step + step)
         if step == n:  # the first chunk: how long the whole run will take
             warn_predicted_wall(n_steps, step, _time.perf_counter() - start, run.warn_steps)
@@ -375,7 +385,7 @@ def _loop(run: _Run, stop) -> Result:
             if (first_step + step) % every:  # the records end where the run stopped, off the cadence or not
                 records.append(jax.tree_util.tree_map(lambda r: r[-1:], rec))
             if step not in run.snap_steps:
-                snapshots.append(_snapshot(run.model, state))
+                snapshots.append(_snapshot(run, state))
             break
     if not run.traced:
         meter.close()
@@ -384,6 +394,7 @@ def _loop(run: _Run, stop) -> Result:
         "scene": run.scene.name, "dt": run.dt, "dt_crit": run.dt_crit, "dt_diffusion": run.dt_diff,
         "n_steps": n_steps, "steps_run": step, "t_start": run.t0, "first_step": first_step, "record_every": every,
         "wall_time_s": wall, "integrator": run.integ.name, "stabilization": run.stab.name,
+        **({"stabilization_choice": run.stab_choice} if run.stab_choice else {}),
         **({"damping": run.integ.damping.describe()} if getattr(run.integ, "damping", None) is not None else {}),
         "diverged_at": diverged_at, "interrupted": interrupted, "report": report,
     }

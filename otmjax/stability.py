@@ -48,14 +48,14 @@ def step_jacobian(scene: Scene, params: Params, *, integrator="leapfrog", stabil
 def simulate_time_step(scene: Scene, params: Params, *, stabilization="none", dt_factor=0.8) -> float:
     """The time step ``simulate`` chooses by default: ``dt_factor`` × the smaller of the CFL and the
     pore-pressure diffusion bounds (the latter includes the stabilization's α-Laplacian)."""
-    model = build_model(scene, params, _stabilization.get(stabilization).fully_on())
+    model = build_model(scene, params, _stabilization.get(stabilization, scene).fully_on())
     return choose_time_step(model, params, initial_state(model, params), None, dt_factor)[0]
 
 
 def _linearized(scene, params, integrator, stabilization, cfl, dt=None):
     """(amplification matrix, dt, unravel of z, model, state at rest)."""
     integ = _integrators.get(integrator)
-    model = build_model(scene, params, _stabilization.get(stabilization).fully_on())
+    model = build_model(scene, params, _stabilization.get(stabilization, scene, integ).fully_on())
     s0 = initial_state(model, params)
     dt = cfl * critical_time_step(scene, params) if dt is None else float(dt)
     z0, unravel = ravel_pytree({k: getattr(s0, k) for k in _EVOLVING})

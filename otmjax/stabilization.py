@@ -20,7 +20,7 @@ Each strategy changes two coefficients of the discrete mass balance, with α = �
   lumped (wide) gradient averages out, see only the compact term and are damped. Using the whole ü
   instead (the DME) would leave div div σ' - ρ div ü behind, which is zero only when undrained.
   Measured (REFERENCE E.4 item 7 set-up): early oscillation cut 6.5× at τ0 = 0.5, CFL 0.8.
-- ``adaptive`` (ours, the default): the projection with α scaled by one global weight
+- ``adaptive`` (ours, the default before ``auto``): the projection with α scaled by one global weight
   W = tanh(K / (q0 U_w)) ∈ [0, 1), K = ½ Σ M v² the kinetic energy and U_w = ½ Σ S pw² the energy stored
   in the compressed pore water (``dynamic_weight``). W ≈ 1 while the response is wave-dominated (K ~ U_w:
   the undrained regime whose spurious pressure modes the stabilization exists to damp) and W → 0 as it
@@ -40,6 +40,17 @@ Each strategy changes two coefficients of the discrete mass balance, with α = �
   ``simulate`` chooses it is stable up to τ0 = 8, the largest tried). It reads pw only, not ü. On one
   region it gives the adaptive one's numbers (column, vertical cut: within 10 % of its field error) for
   two more passes over the stencil (+5 % per step re-mapped, +25 % without, measured at 6,400 points).
+- ``plastic``: ``local`` with α zero at the points of elastic regions (``plastic_mask``).
+- ``auto`` (the default; ``choose``): a strategy per scene and integrator, said in ``info``. With the
+  leapfrog, ``none`` where every law is elastic and ``plastic`` where one is plastic; with the
+  predictor-corrector, ``stable-pairing``. Why: judged in the field (pw at the points) against refined runs
+  (benchmarks/stabilization_study.py), every stabilization is *less* accurate than none on the paper's
+  column (max error 0.090 vs 0.043 Pa at 0.05 s, 2.27 vs 1.42 at 0.5 s, against h/4) and on the strip
+  footing, and the leapfrog is stable without one; on the vertical cut (Drucker-Prager, ψ = 0, undrained)
+  the unstabilized field is rough (14.5 kPa mean deviation at 5 s, against 0.47 with ``local``) and does
+  not converge. Limit: the rule reads the law, not the field; an *elastic* cut was measured as rough
+  (1.9 % of its peak), and ``auto`` would run it unstabilized: a local indicator that tells the cut's
+  roughness from the column's physical early waves was not found (README, "Judged in the field").
 """
 
 from __future__ import annotations
@@ -65,6 +76,8 @@ class Stabilization(eqx.Module):
     # the projection in local form (``local_flux``): pressure only, dissipative for any nodal weights, so
     # the adaptive weight may be one per region (``region_weights``) instead of one for the scene
     local: bool = eqx.field(static=True, default=False)
+    # (local form) α only at the points of plastic laws' regions (``plastic_mask``)
+    plastic_only: bool = eqx.field(static=True, default=False)
 
     @property
     def uses_alpha(self) -> bool:
@@ -86,6 +99,8 @@ class Stabilization(eqx.Module):
             return c_acc, flux, density
         alpha = dme_alpha(params, s, jnp.asarray(model.scene.point_spacing, pw.dtype))
         if self.local:
+            if self.plastic_only and model.scene.regions:
+                alpha = alpha * jnp.asarray(plastic_mask(model.scene), alpha.dtype)
             weights = region_weights(model, s, v, pw, self.sensor_q0) if self.sensor_q0 else 1.0
             return c_acc, flux + local_flux(model.stencil(s), s.volume, alpha, grad_pw, weights), density
         if self.sensor_q0:
@@ -116,7 +131,57 @@ ADAPTIVE = Stabilization("adaptive", +1, 0, True, sensor_q0=0.01)
 # the adaptive projection in local form, its weight W per region (a scene without regions: one W)
 LOCAL = Stabilization("local", 0, 0, False, sensor_q0=0.01, local=True)
 
-STABILIZATIONS = {s.name: s for s in (NONE, DME, STABLE_PAIRING, PROJECTION, ADAPTIVE, LOCAL)}
+# the local one in the regions of plastic laws only: what ``auto`` (the default) gives a scene with a plastic
+# law (module docstring). From the start, not from the onset of plastic flow: the vertical cut is rough while
+# still elastic (mean deviation 1.9-2.4 kPa at 0.05-0.1 s unstabilized, 0.4-0.7 kPa stabilized); an onset at a
+# region-mean εᵖ of 1e-4 left 0.76 kPa at 0.25 s, against 0.60 from the start (measured, 12 x 12 cells).
+PLASTIC = Stabilization("plastic", 0, 0, False, sensor_q0=0.01, local=True, plastic_only=True)
+
+STABILIZATIONS = {s.name: s for s in (NONE, DME, STABLE_PAIRING, PROJECTION, ADAPTIVE, LOCAL, PLASTIC)}
+AUTO = "auto"
+
+
+def choose(scene, integrator="leapfrog") -> tuple[Stabilization, str]:
+    """The strategy ``auto`` gives ``scene`` run by ``integrator`` (a name or an integrator), and why."""
+    name = integrator if isinstance(integrator, str) else integrator.name
+    if name != "leapfrog":
+        # unstabilized its undamped pressure mode grows (E.4 item 1); with adaptive or projection the paper's
+        # column diverges at CFL 0.8 (0.012 s); the stable pairing completes it, with its bias (E.4 item 3)
+        return STABLE_PAIRING, (f"stable-pairing: the {name} integrator diverges unstabilized and with the "
+                                "projections (REFERENCE E.4 items 1-3; it acts as extra permeability: prefer the leapfrog)")
+    laws = _laws(scene)
+    plastic = sorted({type(law).__name__ for law in laws if law.plastic})
+    if not plastic:
+        return NONE, ("none: no plastic law in the scene; with the leapfrog an elastic scene's field is stable "
+                      "and more accurate unstabilized (benchmarks/stabilization_study.py)")
+    where = "its regions of " if len(laws) > 1 and not all(law.plastic for law in laws) else ""
+    return PLASTIC, (f"plastic: local projection in {where}{', '.join(plastic)} soil (with isochoric plastic flow the "
+                     "pressure field is rough unstabilized)")
+
+
+def refuse_unused_tau0(names, scene, sim_kwargs, what: str) -> None:
+    """Refuse τ0 among ``names`` (a fit, a sweep's fields, ``wrt``) where the strategy the run would use
+    adds no α = τ0 h/(ρ Vc): τ0 would move nothing (a zero gradient, identical members)."""
+    if not any(name.split("@")[0] == "tau0" for name in names):
+        return
+    kwargs = sim_kwargs or {}
+    name, integrator = kwargs.get("stabilization", AUTO), kwargs.get("integrator", "leapfrog")
+    stab = get(name, scene, integrator)
+    if not stab.uses_alpha:
+        why = f" (auto chose it: {choose(scene, integrator)[1]})" if name == AUTO else ""
+        raise ValueError(f"{what} names 'tau0', but stabilization {stab.name!r} adds no α = τ0 h/(ρ Vc){why}: "
+                         "τ0 moves nothing; pass stabilization='plastic', 'local' or 'adaptive' to study it")
+
+
+def _laws(scene) -> tuple:
+    """The law of each region (one entry for a scene without regions)."""
+    return (scene.region_materials or (scene.material,) * len(scene.regions)) if scene.regions else (scene.material,)
+
+
+def plastic_mask(scene) -> np.ndarray:
+    """(P,) 1 at the points of regions whose law is plastic, 0 elsewhere (a scene with regions)."""
+    plastic = np.array([law.plastic for law in _laws(scene)], dtype=float)
+    return plastic[np.asarray(scene.point_region)]
 
 
 def dynamic_weight(mass, v, storage, pw, q0: float):
@@ -191,11 +256,27 @@ def wide_gradient(model, s, pw, a_pw):
     return jnp.where(jnp.asarray(sc.fixed), 0.0, a_pw - pw[:, None] * boundary / s.mass[:, None])
 
 
-def get(name) -> Stabilization:
-    """Look a stabilization up by name (or pass a ``Stabilization`` through)."""
+def field_roughness(points, values, k: int = 4) -> float:
+    """Mean |w_P − mean of w at its k nearest points| (host, numpy): how rough a field sampled at the points
+    (pw where the momentum equation reads it) is; ~h² ∇²w for a smooth field, the mode's size for a rough
+    one. What the choice of ``auto`` and issue 18's bars are measured by (benchmarks/stabilization_study.py)."""
+    points, values = np.asarray(points), np.asarray(values)
+    d2 = ((points[:, None] - points[None]) ** 2).sum(-1)
+    np.fill_diagonal(d2, np.inf)
+    near = np.argsort(d2, axis=1)[:, :k]
+    return float(np.mean(np.abs(values - values[near].mean(1))))
+
+
+def get(name, scene=None, integrator="leapfrog") -> Stabilization:
+    """Look a stabilization up by name (or pass a ``Stabilization`` through); ``"auto"`` is ``choose``'s for
+    ``scene`` and ``integrator``."""
     if isinstance(name, Stabilization):
         return name
+    if name == AUTO:
+        if scene is None:
+            raise ValueError('stabilization "auto" is chosen per scene: give the scene')
+        return choose(scene, integrator)[0]
     try:
         return STABILIZATIONS[name]
     except KeyError:
-        raise ValueError(f"unknown stabilization {name!r}; valid names are {sorted(STABILIZATIONS)}") from None
+        raise ValueError(f"unknown stabilization {name!r}; valid names are {sorted([AUTO, *STABILIZATIONS])}") from None

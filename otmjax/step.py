@@ -102,6 +102,22 @@ def _node_regions(scene: Scene, block: int = 256):
     return regions.as_labels(np.asarray(scene.point_region)[nearest])
 
 
+def node_field(model: Model, s: State):
+    """(Nn,) the nodal pw a run reports: the field at the points projected onto the nodes (lumped L²,
+    Σ_P N_a V pw_P / Σ_P N_a V), the drained nodes at their 0.
+
+    Not the coefficients pw_a (the state's): LME does not interpolate, and they carry the equal-order mode
+    (a two-node checkerboard: ±11.6 / −2.9 MPa under the strip footing, whose field at the points stays
+    within 0.01–5.2 MPa) that the momentum equation, which reads pw at the points, does not see. Nor the
+    field at the nodes' positions: the mode is zero at the points but not at the nodes (half its amplitude
+    there: 8.1 MPa on the footing). The projection is exact for a linear field where the centroid of
+    V N_a is x_a (the interior of a uniform layout)."""
+    st = model.stencil(s)
+    pw_p = st.interpolate(s.pw)
+    weighted, weight = st.node_sums(values=(s.volume * pw_p, s.volume))
+    return jnp.where(jnp.asarray(model.scene.drained), 0.0, weighted / weight)
+
+
 def field_weights(scene: Scene, params: Params, grid, positions):
     """(N, neighbours) of the LME shape functions at ``positions`` (in the initial configuration), each
     with the spacing h of its nearest material point: Σ_a N_a pw_a is the pw *field* there (LME does not

@@ -113,7 +113,8 @@ def time_step(scene: Scene, params_list, sim_kwargs: dict) -> float:
         raise_ = [name for name in names if split_name(name)[0] in ("k", "tau0")]
         params_list = [params_list[0].replace(**{name: max(float(p.get(name)) for p in params_list)
                                                  for name in raise_})]
-    stab = _stabilization.get(sim_kwargs.get("stabilization", _SIMULATE_DEFAULTS["stabilization"]))
+    stab = _stabilization.get(sim_kwargs.get("stabilization", _SIMULATE_DEFAULTS["stabilization"]), scene,
+                              sim_kwargs.get("integrator", _SIMULATE_DEFAULTS["integrator"]))
     bound = min(critical_time_step(scene, p) for p in params_list)
     for p in params_list:
         model = build_model(scene, p, stab)
@@ -153,6 +154,7 @@ def _member_run(scene, base, probes, sim_kwargs):
 
 def _prepare(scene, params_batch, probes, sim_kwargs):
     names, size = batched_fields(params_batch)
+    _stabilization.refuse_unused_tau0(names, scene, sim_kwargs, "the batch")
     valid = [name for name, _ in scene.probes]
     probes = valid if probes is None else list(probes)
     unknown = sorted(set(probes) - set(valid))
@@ -206,7 +208,7 @@ def sweep(scene: Scene, params_batch: Params, *, probes=None, devices=None, **si
     return SweepResult(params_batch, times[0], records, None, info)
 
 
-def sensitivities(scene: Scene, params_batch: Params, *, wrt=("k", "tau0"), log: bool = False, probes=None,
+def sensitivities(scene: Scene, params_batch: Params, *, wrt=("k",), log: bool = False, probes=None,
                   devices=None, **sim_kwargs) -> SweepResult:
     """Probe histories and their derivatives d pw / d field for every member (vmap of ``jax.jacfwd``).
 
@@ -219,6 +221,7 @@ def sensitivities(scene: Scene, params_batch: Params, *, wrt=("k", "tau0"), log:
     if unknown:
         raise ValueError(f"unknown parameter(s) {unknown} in wrt; valid names are {field_names()} "
                          "(or 'field@region')")
+    _stabilization.refuse_unused_tau0(wrt, scene, sim_kwargs, "wrt")
     names, size, probes, base, kwargs = _prepare(scene, params_batch, probes, sim_kwargs)
     leaves = {name: jnp.broadcast_to(jnp.asarray(params_batch.get(name)), (size,))
               for name in dict.fromkeys(names + list(wrt))}

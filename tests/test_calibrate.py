@@ -7,6 +7,7 @@ import jax
 import numpy as np
 import pytest
 
+import otmjax
 from otmjax import cli, critical_time_step, scenes, simulate
 from otmjax.calibrate import _Coordinates, calibrate
 from otmjax.loads import Ramp
@@ -42,13 +43,25 @@ def test_recovers_k_from_ten_times_off(data):
 
 
 @pytest.mark.slow
-def test_recovers_k_and_tau0_together(data):
+def test_recovers_k_and_tau0_together():
     # τ0 scales α, which acts on the short-wavelength content: the 0.05 s ramp makes waves ring, so τ0 is
-    # identifiable here (Gauss-Newton eigenvalues 4.8 and 0.084: the valley is 57× flatter than steep)
+    # identifiable here (Gauss-Newton eigenvalues 4.8 and 0.084: the valley is 57× flatter than steep).
+    # With a stabilization that uses it: auto runs this elastic column unstabilized, where τ0 is refused
+    res = jax.jit(lambda k: traced_run(SCENE, TRUE.replace(k=k), t_end=T_END, dt=DT, stabilization="adaptive"))(TRUE.k)
+    data = {name: (np.asarray(res.times), np.asarray(rec["pw"])) for name, rec in res.probes.items()}
     start = TRUE.replace(k=TRUE.k / 10, tau0=TRUE.tau0 / 10)
-    result = calibrate(SCENE, start, data, fit=("k", "tau0"), steps=150)
+    result = calibrate(SCENE, start, data, fit=("k", "tau0"), steps=150, sim_kwargs={"stabilization": "adaptive"})
     assert abs(float(result.params.k) / float(TRUE.k) - 1) < 0.01  # measured 3e-4
     assert abs(float(result.params.tau0) / float(TRUE.tau0) - 1) < 0.05  # the bar; measured 1e-3
+
+
+def test_tau0_is_refused_where_the_run_adds_no_alpha(data):
+    # auto runs this elastic column unstabilized: τ0 would move nothing (a zero gradient), so naming it is
+    # an error that says why and what to pass, before any run (the same for sweeps and sensitivities)
+    with pytest.raises(ValueError, match=r"fit names 'tau0', but stabilization 'none' adds no α.*no plastic law"):
+        calibrate(SCENE, TRUE, data, fit=("k", "tau0"))
+    with pytest.raises(ValueError, match=r"the batch names 'tau0'"):
+        otmjax.sweep(SCENE, otmjax.batch_params(TRUE, tau0=[0.25, 0.5]), t_end=T_END)
 
 
 def test_unknown_field_raises_with_the_valid_names(data):

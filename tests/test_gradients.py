@@ -23,6 +23,7 @@ SCENE = scenes.column(PARAMS, height=2.0, width=0.5, spacing=0.25, probe_depths=
 T_END = 1.05
 DT = time_step(SCENE, [PARAMS], {})  # fixed, so that E (which moves the CFL bound) is differentiable
 FIELDS = ("k", "tau0", "E")
+STAB = "adaptive"  # τ0 scales its α (auto would run this elastic column unstabilized: dL/dτ0 = 0)
 X0 = jnp.ones(len(FIELDS))  # the loss is a function of multipliers of the base values: FD steps are relative
 # Relative FD steps (coarse, fine) per field, from a scan over 1e-3 … 3e-5 of FD − exact: E's truncation error
 # is large (the wave phase after 10³ steps depends on E: 1.8e-4 at 1e-3, falling as h²: 1.8e-6 at 1e-4);
@@ -48,7 +49,7 @@ def loss(x, adjoint=PLAIN, run=traced_run):
     """Σ_probes Σ_t (pw(t) − ref(t))² [Pa²] for Params with k, tau0, E scaled by x (``traced_run`` for use
     under jit, ``otmjax.simulate`` eagerly)."""
     params = PARAMS.replace(**{name: x[i] * getattr(PARAMS, name) for i, name in enumerate(FIELDS)})
-    res = run(SCENE, params, t_end=T_END, dt=DT, adjoint=adjoint, snapshot_times=())
+    res = run(SCENE, params, t_end=T_END, dt=DT, adjoint=adjoint, snapshot_times=(), stabilization=STAB)
     return sum(jnp.sum((res.probes[name]["pw"] - ref) ** 2) for name, ref in REF.items())
 
 

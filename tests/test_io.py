@@ -84,7 +84,7 @@ def test_xdmf_references_every_dataset_with_its_shape(tmp_path, run):
                 assert g.find("Geometry").get("GeometryType") == "XY"
                 names = {a.get("Name") for a in g.findall("Attribute")}
                 assert names == ({"x", "pw", "sigma_eff", "sigma_total", "J", "eps_p"} if where == "points"
-                                 else {"x", "u", "pw"})
+                                 else {"x", "u", "pw", "pw_coefficients"})
                 for item in g.iter("DataItem"):
                     file, path = item.text.split(":")
                     assert (xdmf.parent / file).resolve() == h5.resolve()

@@ -13,15 +13,15 @@ def test_the_profile_is_the_field_linear_fields_exactly_and_the_checkerboard_ave
     top = scene.nodes[:, 1].max()
     depth = np.linspace(0.0, 2.0, 17)
     # LME reproduces linear fields exactly (first-order consistency): the field is the line, to round-off
-    linear = {"nodes_pw": 3.0 + 7.0 * (top - scene.nodes[:, 1])}
+    linear = {"nodes_pw_coefficients": 3.0 + 7.0 * (top - scene.nodes[:, 1])}
     got_depth, pw = field_profile(scene, params, linear, depth)
     np.testing.assert_allclose(pw, 3.0 + 7.0 * got_depth, rtol=0, atol=1e-9 * 17.0)
     # a two-node checkerboard of ±1 Pa in the coefficients (the equal-order mode) is halved in the field at
     # the nodes' depths and vanishes between them: measured 0.504 and < 3e-5 (LME γ = 1.8 spreads each N_a
     # over ~3 spacings); the bounds leave 10 % and 30x room
     rows = np.rint((top - scene.nodes[:, 1]) / 0.25).astype(int)
-    checker = {"nodes_pw": np.where(rows % 2 == 0, 1.0, -1.0)}
-    _, coeff = depth_profile(scene, checker)
+    checker = {"nodes_pw_coefficients": np.where(rows % 2 == 0, 1.0, -1.0)}
+    _, coeff = depth_profile(scene, checker, "nodes_pw_coefficients")
     inner = (depth > 0.3) & (depth < 1.7)  # away from the boundaries, where LME is one-sided
     _, field = field_profile(scene, params, checker, depth)
     at_nodes = np.isclose(np.mod(depth, 0.25), 0.0) | np.isclose(np.mod(depth, 0.25), 0.25)
@@ -37,3 +37,27 @@ def test_the_field_profile_reads_what_the_probes_record():
     _, pw = field_profile(scene, params, res.snapshots[-1], [0.25, 0.5, 1.0])
     probes = [float(res.probes[f"z={z:g}"]["pw"][-1]) for z in (0.25, 0.5, 1.0)]
     np.testing.assert_allclose(pw, probes, rtol=1e-12)  # the same weights, the same state: round-off
+
+
+def test_the_reported_nodal_pw_is_the_field_projected_linear_exactly_and_without_the_checkerboard():
+    from otmjax.stabilization import NONE
+    from otmjax.step import build_model, initial_state, node_field
+
+    params = otmjax.Params()
+    scene = scenes.column(params, height=2.0, width=1.0, spacing=0.25, name="t", probe_depths=())
+    model = build_model(scene, params, NONE)
+    s0 = initial_state(model, params)
+    y = np.asarray(scene.nodes[:, 1])
+    top = y.max()
+    depth = top - y
+    inner = (depth > 0.6) & (depth < 1.4) & (np.abs(scene.nodes[:, 0] - 0.5) < 0.3)  # the centroid of V N_a is x_a
+    linear = node_field(model, s0.__class__(**{**vars(s0), "pw": 3.0 + 7.0 * depth}))
+    # a linear field is reproduced where the centroid of V N_a is x_a: in this short column's interior it is
+    # off by ~1.5e-6 m (LME's tails reach the boundaries), 1.1e-5 Pa at 7 Pa/m measured; 1e-4 leaves 9x
+    np.testing.assert_allclose(np.asarray(linear)[inner], (3.0 + 7.0 * depth)[inner], atol=1e-4)
+    assert np.all(np.asarray(linear)[np.asarray(scene.drained)] == 0.0)  # drained nodes report their 0
+    # the equal-order mode, ±1 in the coefficients, is invisible at the points; the nodal output shows
+    # 5e-8 of it in the interior (0.047 next to the boundaries; the LME field at the nodes keeps half of it)
+    rows = np.rint(depth / 0.25).astype(int)
+    checker = node_field(model, s0.__class__(**{**vars(s0), "pw": np.where(rows % 2 == 0, 1.0, -1.0)}))
+    assert np.abs(np.asarray(checker)[inner]).max() < 1e-6

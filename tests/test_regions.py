@@ -152,6 +152,7 @@ def test_regions_with_their_own_laws_give_each_point_its_laws_stress():
         np.testing.assert_allclose(tau[mine], np.asarray(want), rtol=1e-9, atol=1e-9 * np.abs(tau).max())
 
 
+@pytest.mark.slow  # ~32 s on 2 cores; the default suite keeps test_leastsquares' three-layer fit (k@a, k@b, k@c)
 def test_the_gradient_with_respect_to_layer_parameters_matches_central_differences():
     scene, params = _two_layer_scene(spacing=0.5)
     names = ("k@clay", "E@sand")

@@ -42,11 +42,25 @@ def test_stable_pairing_is_stable_inside_its_window():
     assert rho("predictor-corrector", "stable-pairing", 0.2) <= STABLE
 
 
-@pytest.mark.parametrize("stabilization", [pytest.param(s, marks=pytest.mark.slow) for s in ("none", "projection")]
-                         + ["adaptive"])  # the default's claim stays in the default suite (~60 s each)
+@pytest.mark.parametrize("stabilization", [pytest.param(s, marks=pytest.mark.slow) for s in ("projection", "adaptive")]
+                         + ["auto"])  # the default's claim stays in the default suite (~50 s each)
 def test_leapfrog_is_stable_at_cfl_0_8(stabilization):
-    # E.4 item 4: the staggered ordering is stable without stabilization, and ours keeps it stable
-    # (the adaptive one is linearized fully on, W = 1: its weight only scales that operator down)
+    # E.4 item 4: the staggered ordering is stable without stabilization (auto on this elastic column: none),
+    # and ours keep it stable (the adaptive one is linearized fully on, W = 1: its weight only scales that
+    # operator down; the plastic strategy is test_stabilization's local one). The default's check on a
+    # 1 m column (15 nodes against 21: a third of the eigenvalue work), undrained at 0.8 h/Vc and drained
+    # (k = 1e-3 m/s) at the dt simulate chooses: 0.8 x the pore-pressure diffusion bound, which governs
+    # there (at 0.8 h/Vc rho = 9.7)
+    if stabilization == "auto":
+        from otmjax.stability import simulate_time_step
+
+        for k in (1e-12, 1e-3):
+            p = PARAMS.replace(k=k)
+            small = scenes.column(p, height=1.0, width=0.5, spacing=0.25, name="stability", probe_depths=())
+            dt = None if k < 1e-9 else simulate_time_step(small, p)
+            r = spectral_radius(small, p, integrator="leapfrog", stabilization="auto", cfl=0.8, dt=dt)
+            assert r <= 1 + 1e-12, k  # issue 18's bound; measured 1 + 2.4e-15 and 1 + 2.7e-15
+        return
     assert rho("leapfrog", stabilization, 0.8) <= STABLE
 
 

@@ -126,3 +126,63 @@ def test_gradient_through_a_run_with_the_local_strategy_matches_central_differen
     grad = float(jax.grad(f)(0.5))
     fd = float((f(0.5 + 1e-4) - f(0.5 - 1e-4)) / 2e-4)
     assert grad == pytest.approx(fd, rel=1e-6)
+
+
+# --- auto: stabilize only the scenes and regions that need it (issue 18) ---------------------------------
+
+
+def test_auto_leaves_elastic_scenes_unstabilized_and_stabilizes_plastic_ones():
+    from otmjax.stabilization import PLASTIC, STABLE_PAIRING, choose
+
+    for name, want in (("consolidation", NONE), ("terzaghi", NONE), ("strip-footing", NONE), ("vertical-cut", PLASTIC)):
+        scene, _ = scenes.get(name)
+        assert choose(scene)[0] == want, name
+    # the paper's predictor-corrector grows unstabilized (E.4 item 1) and diverges with the projections at
+    # CFL 0.8 (README's column table): auto gives it the stable pairing, which completes
+    assert choose(scenes.get("consolidation")[0], "predictor-corrector")[0] == STABLE_PAIRING
+
+
+def test_in_a_scene_with_a_plastic_layer_only_that_layer_is_stabilized():
+    from otmjax.materials import DruckerPrager
+    from otmjax.stabilization import PLASTIC, Stabilization, choose
+
+    scene, params = scenes.get("terzaghi", height=4.0, spacing=0.5, layers=(("clay", 2.0), ("sand", 2.0)),
+                               layer_materials={"sand": DruckerPrager()})
+    strategy, why = choose(scene)
+    assert strategy == PLASTIC and "regions of DruckerPrager" in why
+    model = build_model(scene, params, PLASTIC)
+    s = initial_state(model, params)
+    rng = np.random.default_rng(0)
+    pw = jnp.asarray(rng.normal(size=scene.n_nodes))  # a rough field, which the local flux acts on
+    sand = np.asarray(scene.point_region) == scene.regions.index("sand")
+    grad = model.stencil(s).gradient(pw)
+    # the mask alone (at rest the adaptive weight is 0) against the same terms everywhere
+    masked = Stabilization("masked", 0, 0, False, local=True, plastic_only=True)
+    flux, full = (st.add_terms(model, params, s, s.v, pw, grad, (), 0.0, jnp.zeros_like(grad), 0.0)[1]
+                  for st in (masked, PLASTIC.fully_on()))
+    # the clay's points get no α; a node's weight averages α over its support, so points near the interface
+    # feel the other layer's nodes. Far from it (> 1.2 m, ~2.5 spacings) the sand gets the whole flux and
+    # the clay what LME's tails leave: measured 2.9e-4 and 2.3e-4 of it; the bounds leave 3-4x
+    flux, full = np.abs(np.asarray(flux)), np.abs(np.asarray(full))
+    y = np.asarray(scene.points[:, 1])
+    far_sand, far_clay = sand & (y < 0.8), ~sand & (y > 3.2)
+    np.testing.assert_allclose(flux[far_sand], full[far_sand], rtol=1e-3)
+    assert flux[far_clay].max() < 1e-3 * full[far_clay].max()
+
+
+@pytest.mark.parametrize("cells", [12])
+def test_auto_stabilizes_the_vertical_cut_whose_field_is_rough_without(cells):
+    # The cut (Drucker-Prager, psi = 0, undrained) is the scene that needs a stabilization: unstabilized,
+    # the pw field at the points is rough (mean deviation from its 4 nearest points 4.1 kPa at 0.5 s, 14.5 at
+    # 5 s; benchmarks/stabilization_study.py), with auto's plastic strategy 0.44 kPa (0.42-0.49 from 1 to
+    # 10 s). Bars: <= 0.5 kPa (issue 18's) for auto; > 5x that unstabilized: fails if auto did nothing.
+    from otmjax.scenes.vertical_cut import cut
+    from otmjax.stabilization import field_roughness
+
+    scene, params = cut(cells=cells, snapshot_times=(), t_end=0.5)
+    rough = {}
+    for s in ("auto", "none"):
+        res = otmjax.simulate(scene, params, t_end=0.5, dt=1e-3, stabilization=s, chunk=500)
+        snap = res.snapshots[-1]
+        rough[s] = field_roughness(np.asarray(snap["points_x"]), np.asarray(snap["points_pw"]))
+    assert rough["auto"] <= 500.0 and rough["none"] > 2500.0, rough

@@ -25,11 +25,12 @@ T_END = 0.06
 KS = (5e-4, 1e-3, 2e-3, 1e-3 * (1 + 1e-4), 1e-3 * (1 - 1e-4), 1e-3)
 TAUS = (0.5, 0.5, 0.5, 0.5, 0.5, 0.25)
 BATCH = batch_params(BASE, mode="zip", k=KS, tau0=TAUS)
+STAB = "adaptive"  # τ0 scales its α (auto runs this elastic column unstabilized, where τ0 is refused)
 
 
 @pytest.fixture(scope="module")
 def swept():
-    return sweep(SCENE, BATCH, t_end=T_END)
+    return sweep(SCENE, BATCH, t_end=T_END, stabilization=STAB)
 
 
 def test_batch_params_grid_and_zip():
@@ -53,7 +54,8 @@ def test_batch_params_grid_and_zip():
 def test_sweep_members_equal_single_runs(swept):
     assert swept.probes["z=1"]["pw"].shape == (len(KS), swept.info["n_steps"])
     assert swept.info["diverged"] == [] and swept.info["n_steps"] >= 50
-    res = otmjax.simulate(SCENE, BASE.replace(k=KS[5], tau0=TAUS[5]), t_end=T_END, dt=swept.info["dt"])
+    res = otmjax.simulate(SCENE, BASE.replace(k=KS[5], tau0=TAUS[5]), t_end=T_END, dt=swept.info["dt"],
+                          stabilization=STAB)
     for name in swept.probes:
         # the same arithmetic batched: agreement to round-off (vmap may reorder reductions)
         np.testing.assert_allclose(np.asarray(swept.probes[name]["pw"][5]), np.asarray(res.probes[name]["pw"]),
@@ -65,7 +67,7 @@ def test_sweep_members_equal_single_runs(swept):
 
 def test_sensitivities_match_differences_of_the_sweep(swept):
     sens = sensitivities(SCENE, batch_params(BASE, mode="zip", k=KS[:2], tau0=TAUS[:2]), wrt=("k", "tau0"),
-                         t_end=T_END, dt=swept.info["dt"])
+                         t_end=T_END, dt=swept.info["dt"], stabilization=STAB)
     for name in swept.probes:
         # the primal of the forward-mode pass is the run itself (round-off, as above)
         np.testing.assert_allclose(np.asarray(sens.probes[name]["pw"]), np.asarray(swept.probes[name]["pw"][:2]),

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import abc
 import math
+from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -28,6 +29,9 @@ JACOBI_SWEEPS = 4  # cyclic Jacobi on 3×3 reaches round-off in 4 sweeps (tests/
 
 class Material(eqx.Module):
     """A constitutive law: Kirchhoff effective stress from the deformation, with per-point history."""
+
+    # whether the law can flow plastically (εᵖ > 0): the ``auto`` stabilization stabilizes only such regions
+    plastic: ClassVar[bool] = True
 
     @abc.abstractmethod
     def init_history(self, n_points: int, dtype):
@@ -68,6 +72,8 @@ class ElasticLaw(Material):
     """A hyperelastic law written in the displacement gradient H (``stress_h``), with no history: ``stress``
     of an F forms H = F − I, and the plane-strain block is ``stress_h`` of the 2×2 H itself (the closed
     forms of b − I and J − 1 hold in 2-D)."""
+
+    plastic: ClassVar[bool] = False
 
     def init_history(self, n_points: int, dtype):
         return ()

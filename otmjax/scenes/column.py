@@ -219,7 +219,7 @@ def profile_metrics(scene: Scene, params: Params, snapshot, *, field: bool = Tru
     """
     from ..plotting import depth_profile, field_profile
 
-    depth, pw = depth_profile(scene, snapshot)
+    depth, pw = depth_profile(scene, snapshot, "nodes_pw_coefficients" if "nodes_pw_coefficients" in snapshot else "nodes_pw")
     if field:
         depth, pw = field_profile(scene, params, snapshot, depth)
     t = snapshot["t"]
