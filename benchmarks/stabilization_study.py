@@ -3,10 +3,13 @@
 - **column** (the paper's §5.1, graded 0.5/0.25 m): pw *at the material points* of each strategy's run
   against the unstabilized leapfrog refined to h/4 (to 0.5 s) and h/2 (to 2 s), read at the same
   positions through the refined run's LME field: max and rms error at 0.05, 0.5 and 2 s.
-- **vertical cut** (§5.3, 12 × 12 cells, 2 × 2 points per cell, Δt = 1 ms, to 5 s): field roughness
+- **column at 7.5 s** (``column75``): the unstabilized field (what ``auto`` runs) at h and h/2 against Terzaghi.
+- **Terzaghi D.1** (``terzaghi``): relative L2 of the field against the analytic solution.
+- **wave** (``wave``): a wave-dominated column with a drained, harmonically loaded top against its h/4.
+- **vertical cut** (§5.3, 12 × 12 cells, 2 × 2 points per cell, Δt = 1 ms, to 10 s): field roughness
   (mean |pw_P − mean of its 4 nearest points|, at the current positions) and the rms / max difference from
   the same strategy at h/2 (24 × 24, Δt = 0.5 ms), read at each point from the 4 nearest refined points:
-  whether the field converges.
+  whether the field converges; the strip's vertical reaction at h and h/2 (mean over the 0.25 s before t).
 - **modes**: the least damped eigenmodes of the linearized step (``stability.modes``) of a permeable
   column (k = 0.05 m/s, Kw = 1e9 Pa) at h and h/2: the slow-decaying skeleton modes' frequency ∝ 1/h.
 
@@ -20,9 +23,11 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.harness import parser, stopwatch, write_results
+from otmjax.stabilization import field_roughness
 
 COLUMN_STRATEGIES = ("none", "adaptive", "local", "projection", "stable-pairing")
-CUT_STRATEGIES = ("none", "adaptive", "local")
+CUT_STRATEGIES = ("none", "auto", "adaptive")  # auto: "plastic" there (the local form, one region)
+CUT_TIMES = (1.0, 2.0, 5.0, 10.0)
 
 
 def _column_field(level, t_end, times):
@@ -33,7 +38,7 @@ def _column_field(level, t_end, times):
     f = 2**level
     scene, params = scenes.consolidation(spacing=((9.0, 0.5 / f), (1.0, 0.25 / f)), snapshot_times=times, t_end=t_end)
     res = otmjax.simulate(scene, params, t_end=t_end, stabilization="none", chunk=2000)
-    return scene, params, {round(s["t"], 2): np.asarray(s["nodes_pw"]) for s in res.snapshots}
+    return scene, params, {round(s["t"], 2): np.asarray(s["nodes_pw_coefficients"]) for s in res.snapshots}
 
 
 def _read(scene, params, nodal, positions):
@@ -71,11 +76,85 @@ def column():
     return rows
 
 
-def _roughness(points, values, k=4):
-    d2 = ((points[:, None] - points[None]) ** 2).sum(-1)
-    np.fill_diagonal(d2, np.inf)
-    near = np.argsort(d2, axis=1)[:, :k]
-    return float(np.mean(np.abs(values - values[near].mean(1))))
+def column75():
+    """The column at 7.5 s (what ``auto`` runs it with: unstabilized) at h and h/2 against Terzaghi, in the
+    field at the centre line's node depths: whether the error below 1 m is discretization (it converges)."""
+    import otmjax
+    from otmjax import scenes
+
+    rows = []
+    for level in (0, 1):
+        f = 2**level
+        scene, params = scenes.consolidation(spacing=((9.0, 0.5 / f), (1.0, 0.25 / f)), snapshot_times=(), t_end=7.5)
+        clock = stopwatch()
+        res = otmjax.simulate(scene, params, t_end=7.5, chunk=5000)
+        m = scenes.profile_metrics(scene, params, res.snapshots[-1])
+        rows.append({"h": f"h/{f}", "ran": res.info["stabilization"], "wall_s": clock(), **m})
+        print(rows[-1], flush=True)
+    return rows
+
+
+WAVE_STRATEGIES = ("none", "auto", "adaptive", "local", "projection")
+WAVE_DEPTHS = (0.25, 0.5, 1.0, 2.5)
+
+
+def _wave_run(f_level, stabilization, frequency, periods):
+    """Probe histories (t, {depth: pw}) of the harmonic wave column refined 2**f_level times."""
+    import otmjax
+    from otmjax import scenes
+    from otmjax.loads import Harmonic
+
+    p = otmjax.Params(k=1e-4)
+    h = 0.25 / 2**f_level
+    t_end = periods / frequency
+    scene = scenes.column(p, height=5.0, width=2 * h, spacing=h, name="wave", probe_depths=WAVE_DEPTHS,
+                          load_history=Harmonic(frequency, t_ramp=3 / frequency), t_end=t_end)
+    res = otmjax.simulate(scene, p, t_end=t_end, stabilization=stabilization, chunk=2000)
+    return np.asarray(res.times), {z: np.asarray(res.probes[f"z={z:g}"]["pw"]) for z in WAVE_DEPTHS}, float(p.load), res.info
+
+
+def wave(frequency=400.0, periods=10):
+    """A wave-dominated column with a drained, harmonically loaded top (k = 1e-4 m/s, Kw = 2.2e10 Pa:
+    Vc = 5.4 km/s; 5 m high, so between its first two modes, 270 and 810 Hz; at 400 Hz the wavelength is
+    13.5 m = 54 h and the Darcy boundary layer sqrt(κ Kw / (n ω)) ≈ 0.49 m ≈ 2 h): pw at the probes (the
+    field) over the last three periods against the unstabilized run at h/4, as fractions of the load's
+    amplitude (half the load: (1 − cos)/2): the largest pointwise difference and the error of the
+    amplitude (half the peak-to-peak); h/2 unstabilized for the reference's own convergence."""
+    t_ref, ref, load, _ = _wave_run(2, "none", frequency, periods)
+    last = t_ref[-1] - 3 / frequency
+    rows = []
+    for level, names in ((0, WAVE_STRATEGIES), (1, ("none",))):
+        for name in names:
+            t, pw, _, info = _wave_run(level, name, frequency, periods)
+            sel = t >= last
+            amp = 0.5 * load
+            err = {f"z={z:g}": float(np.abs(pw[z][sel] - np.interp(t[sel], t_ref, ref[z])).max() / amp)
+                   for z in WAVE_DEPTHS}
+            ref_sel = t_ref >= last
+            amp_err = {f"z={z:g}": float((np.ptp(pw[z][sel]) - np.ptp(ref[z][ref_sel])) / 2 / amp) for z in WAVE_DEPTHS}
+            rows.append({"h": f"h/{2**level}", "strategy": name, "ran": info["stabilization"],
+                         "max_err_over_amplitude": err, "amplitude_err_over_amplitude": amp_err})
+            print(rows[-1], flush=True)
+    return rows
+
+
+def terzaghi():
+    """Terzaghi D.1 (uniform 0.25 m, ramp over 2 s): relative L2 of the pw field at the centre line's nodes."""
+    import otmjax
+    from otmjax import scenes
+    from otmjax.plotting import depth_profile, field_profile
+
+    rows = []
+    for name in ("auto", "adaptive", "none"):
+        scene, params = scenes.get("terzaghi")
+        res = otmjax.simulate(scene, params, stabilization=name, chunk=5000)
+        snap = res.snapshots[-1]
+        depth, pw = field_profile(scene, params, snap, depth_profile(scene, snap)[0])
+        ref = scenes.terzaghi_reference(scene, params, depth, snap["t"])
+        rows.append({"strategy": name, "ran": res.info["stabilization"], "t": snap["t"],
+                     "rel_l2_field": float(np.linalg.norm(pw - ref) / np.linalg.norm(ref))})
+        print(rows[-1], flush=True)
+    return rows
 
 
 def _sample(ref_x, ref_v, x, k=4):
@@ -85,24 +164,34 @@ def _sample(ref_x, ref_v, x, k=4):
     return (w * ref_v[near]).sum(1) / w.sum(1)
 
 
-def cut(t_end=5.0):
+def cut(t_end=10.0):
     import otmjax
     from otmjax.scenes.vertical_cut import cut as cut_scene
 
     rows = []
     for name in CUT_STRATEGIES:
-        snaps = {}
+        snaps, reaction = {}, {}
         for cells in (12, 24):
-            scene, params = cut_scene(cells=cells, snapshot_times=(1.0, 2.0, 5.0), t_end=t_end)
+            scene, params = cut_scene(cells=cells, snapshot_times=CUT_TIMES, t_end=t_end)
             clock = stopwatch()
-            res = otmjax.simulate(scene, params, t_end=t_end, dt=1e-3 * 12 / cells, stabilization=name, chunk=500)
+            dt = 1e-3 * 12 / cells
+            res = otmjax.simulate(scene, params, t_end=t_end, dt=dt, stabilization=name, chunk=500,
+                                  saveat=otmjax.SaveAt(times=CUT_TIMES, every=round(0.01 / dt), fn=otmjax.reaction_force))
             snaps[cells] = (res.snapshots, clock())
-        row = {"strategy": name, "wall_s": {c: w for c, (_, w) in snaps.items()}}
+            times, force = np.asarray(res.times), np.asarray(res.saved)[:, 1]  # the strip's vertical reaction
+            # mean over the 0.25 s before t: the strip's reaction rings with the soil's waves
+            reaction[cells] = {t: float(force[(times > t - 0.25 - 1e-9) & (times <= t + 1e-9)].mean()) / 1e3
+                               for t in CUT_TIMES}
+            chosen = res.info["stabilization"]
+        row = {"strategy": name, "ran": chosen, "wall_s": {c: w for c, (_, w) in snaps.items()},
+               "reaction_kn_per_m": reaction}
         for coarse, fine in zip(*(snaps[c][0] for c in (12, 24))):
+            if coarse["t"] == 0.0:
+                continue
             x, pw = np.asarray(coarse["points_x"]), np.asarray(coarse["points_pw"])
             e = pw - _sample(np.asarray(fine["points_x"]), np.asarray(fine["points_pw"]), x)
             row[f"t={coarse['t']:g}"] = {
-                "roughness_kpa": _roughness(x, pw) / 1e3, "roughness_h2_kpa": _roughness(
+                "roughness_kpa": field_roughness(x, pw) / 1e3, "roughness_h2_kpa": field_roughness(
                     np.asarray(fine["points_x"]), np.asarray(fine["points_pw"])) / 1e3,
                 "max_pw_kpa": float(pw.max() / 1e3), "vs_h2_rms_kpa": float(np.sqrt(np.mean(e**2)) / 1e3),
                 "vs_h2_max_kpa": float(np.abs(e).max() / 1e3)}
@@ -166,15 +255,18 @@ def _modes_figure(shapes):
     plt.close(fig)
 
 
+PARTS = ("column", "column75", "terzaghi", "wave", "cut", "modes")
+
+
 def main(argv=None):
     ap = parser(__doc__)
-    ap.add_argument("--only", choices=("column", "cut", "modes"), default=None)
+    ap.add_argument("--only", choices=PARTS, default=None)
     args = ap.parse_args(argv)
     import jax
 
     jax.config.update("jax_enable_x64", True)
     out = {}
-    for part in ("column", "cut", "modes"):
+    for part in PARTS:
         if args.only in (None, part):
             out[part] = globals()[part]()
     write_results("stabilization_study" + (f"_{args.only}" if args.only else ""), out)
