@@ -45,7 +45,8 @@ class Result(eqx.Module):
     and points_sigma_total (P, d, d) [Pa, tension positive], points_J, points_eps_p); ``final``: the last
     ``State`` (pass it as ``simulate(initial_state=...)`` to go on);
     ``info``: run metadata (dt, n_steps, t_start, first_step, wall time, integrator, stabilization and,
-    for ``auto``, stabilization_choice (what it chose and why), diverged_at, report); ``saved``: what ``SaveAt(fn=...)`` recorded at the same steps as ``times``;
+    for ``auto``, stabilization_choice (what it chose and why), diverged_at, report); ``saved``: what
+    ``SaveAt(fn=...)`` recorded at the same steps as ``times``;
     ``plates[name] = {"displacement": (n,), "force": (n,)}`` of each rigid plate (``otmjax.plates``;
     under displacement control, ``otmjax.conditions.Motion``); ``reactions[name] (n, d)``: the force of
     the soil on each named constrained boundary (``Scene.supports``) on its constrained components.
@@ -99,8 +100,7 @@ def _throw_in_graph(res: Result) -> Result:
     return eqx.tree_at(lambda r: (r.times, r.probes, r.saved, r.plates, r.reactions), res, guarded)
 
 
-def _snapshot(run, s: State) -> dict:
-    model = run.model
+def _snapshot(model, s: State) -> dict:
     pw_p = model.stencil(s).interpolate(s.pw)
     return {
         "t": float(s.t), "nodes_x": np.asarray(s.x), "nodes_u": np.asarray(s.u),
@@ -345,7 +345,7 @@ def _loop(run: _Run, stop) -> Result:
     first_step = int(state.step) if not _is_traced(state.step) else 0
     records, snapshots = [], []
     if 0 in run.snap_steps:
-        snapshots.append(_snapshot(run, state))
+        snapshots.append(_snapshot(run.model, state))
     step, report, diverged_at, interrupted = 0, None, None, None
     meter, start = run.meter, _time.perf_counter()
     meter.start(first_step, n_steps, run.t0, run.dt)
@@ -367,14 +367,14 @@ def _loop(run: _Run, stop) -> Result:
                     kept = _saveat.last_recorded_on(run.model, run.params, kept, state, run.save.fn)
                 records.append(kept)
                 step += k
-                snapshots.append(_snapshot(run, state))
+                snapshots.append(_snapshot(run.model, state))
                 break
         records.append(_saveat.thin(rec, first_step + step, every, first_step + n_steps))
         step += n
         if run.traced:  # snapshots, progress and interrupts are the host's
             continue
         if step in run.snap_steps:
-            snapshots.append(_snapshot(run, state))
+            snapshots.append(_snapshot(run.model, state))
         meter.update(first_step + step)
         if step == n:  # the first chunk: how long the whole run will take
             warn_predicted_wall(n_steps, step, _time.perf_counter() - start, run.warn_steps)
@@ -385,7 +385,7 @@ def _loop(run: _Run, stop) -> Result:
             if (first_step + step) % every:  # the records end where the run stopped, off the cadence or not
                 records.append(jax.tree_util.tree_map(lambda r: r[-1:], rec))
             if step not in run.snap_steps:
-                snapshots.append(_snapshot(run, state))
+                snapshots.append(_snapshot(run.model, state))
             break
     if not run.traced:
         meter.close()

@@ -99,7 +99,7 @@ class Stabilization(eqx.Module):
             return c_acc, flux, density
         alpha = dme_alpha(params, s, jnp.asarray(model.scene.point_spacing, pw.dtype))
         if self.local:
-            if self.plastic_only and model.scene.regions:
+            if self.plastic_only:
                 alpha = alpha * jnp.asarray(plastic_mask(model.scene), alpha.dtype)
             weights = region_weights(model, s, v, pw, self.sensor_q0) if self.sensor_q0 else 1.0
             return c_acc, flux + local_flux(model.stencil(s), s.volume, alpha, grad_pw, weights), density
@@ -170,7 +170,7 @@ def refuse_unused_tau0(names, scene, sim_kwargs, what: str) -> None:
     if not stab.uses_alpha:
         why = f" (auto chose it: {choose(scene, integrator)[1]})" if name == AUTO else ""
         raise ValueError(f"{what} names 'tau0', but stabilization {stab.name!r} adds no α = τ0 h/(ρ Vc){why}: "
-                         "τ0 moves nothing; pass stabilization='plastic', 'local' or 'adaptive' to study it")
+                         "τ0 moves nothing; pass stabilization='local' or 'adaptive' to study it")
 
 
 def _laws(scene) -> tuple:
@@ -179,9 +179,10 @@ def _laws(scene) -> tuple:
 
 
 def plastic_mask(scene) -> np.ndarray:
-    """(P,) 1 at the points of regions whose law is plastic, 0 elsewhere (a scene with regions)."""
+    """(P,) 1 at the points of regions whose law is plastic, 0 elsewhere; a scalar for a scene without
+    regions (1 if its law is plastic)."""
     plastic = np.array([law.plastic for law in _laws(scene)], dtype=float)
-    return plastic[np.asarray(scene.point_region)]
+    return plastic[np.asarray(scene.point_region)] if scene.regions else plastic[0]
 
 
 def dynamic_weight(mass, v, storage, pw, q0: float):

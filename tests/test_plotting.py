@@ -39,7 +39,7 @@ def test_the_field_profile_reads_what_the_probes_record():
     np.testing.assert_allclose(pw, probes, rtol=1e-12)  # the same weights, the same state: round-off
 
 
-def test_the_reported_nodal_pw_is_the_field_projected_linear_exactly_and_without_the_checkerboard():
+def test_the_reported_nodal_pw_is_the_projected_field_linear_in_the_interior_and_without_the_checkerboard():
     from otmjax.stabilization import NONE
     from otmjax.step import build_model, initial_state, node_field
 

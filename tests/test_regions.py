@@ -130,6 +130,7 @@ def test_per_region_values_equal_to_the_scene_wide_ones_reproduce_the_single_law
         np.testing.assert_array_equal(a.probes[name]["pw"], b.probes[name]["pw"])
 
 
+@pytest.mark.slow  # ~30 s on 2 cores; test_stabilization's plastic-layer test builds a scene with per-region laws
 def test_regions_with_their_own_laws_give_each_point_its_laws_stress():
     """Clay neo-Hookean, sand Drucker-Prager (cohesive enough to stay elastic, so its stress at F is the
     elastic response from bᵉ = F Fᵀ): every point's stress in the mixed run is its own law's at its F."""

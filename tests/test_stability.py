@@ -42,8 +42,9 @@ def test_stable_pairing_is_stable_inside_its_window():
     assert rho("predictor-corrector", "stable-pairing", 0.2) <= STABLE
 
 
-@pytest.mark.parametrize("stabilization", [pytest.param(s, marks=pytest.mark.slow) for s in ("projection", "adaptive")]
-                         + ["auto"])  # the default's claim stays in the default suite (~50 s each)
+@pytest.mark.parametrize("stabilization", [pytest.param(s, marks=pytest.mark.slow)
+                                           for s in ("projection", "adaptive", "auto-drained")]
+                         + ["auto"])  # the default's undrained claim stays in the default suite (~20 s)
 def test_leapfrog_is_stable_at_cfl_0_8(stabilization):
     # E.4 item 4: the staggered ordering is stable without stabilization (auto on this elastic column: none),
     # and ours keep it stable (the adaptive one is linearized fully on, W = 1: its weight only scales that
@@ -51,10 +52,10 @@ def test_leapfrog_is_stable_at_cfl_0_8(stabilization):
     # 1 m column (15 nodes against 21: a third of the eigenvalue work), undrained at 0.8 h/Vc and drained
     # (k = 1e-3 m/s) at the dt simulate chooses: 0.8 x the pore-pressure diffusion bound, which governs
     # there (at 0.8 h/Vc rho = 9.7)
-    if stabilization == "auto":
+    if stabilization.startswith("auto"):
         from otmjax.stability import simulate_time_step
 
-        for k in (1e-12, 1e-3):
+        for k in (1e-12,) if stabilization == "auto" else (1e-3,):
             p = PARAMS.replace(k=k)
             small = scenes.column(p, height=1.0, width=0.5, spacing=0.25, name="stability", probe_depths=())
             dt = None if k < 1e-9 else simulate_time_step(small, p)

@@ -109,6 +109,7 @@ def test_sweep_shards_the_batch_over_simulated_host_devices(swept, tmp_path):
                                atol=1e-9 * float(BASE.load))
 
 
+@pytest.mark.slow  # ~28 s on 2 cores; test_robust checks the in-graph status and its naming in the default suite
 def test_a_diverging_member_is_named_with_its_step_and_values():
     # DME as printed (-alpha on both terms) is unstable for tau0 > 0 (rho = 1.60 per step at CFL 0.8,
     # test_stability) and equals no stabilization at tau0 = 0: one member of two diverges. The checks run
