@@ -3,6 +3,8 @@
 - **column** (the paper's §5.1, graded 0.5/0.25 m): pw *at the material points* of each strategy's run
   against the unstabilized leapfrog refined to h/4 (to 0.5 s) and h/2 (to 2 s), read at the same
   positions through the refined run's LME field: max and rms error at 0.05, 0.5 and 2 s.
+- **column at the probes** (``column_probes``): the same errors at the centre line's node depths, where
+  probes read the field (the equal-order mode is zero at the points, not there).
 - **column at 7.5 s** (``column75``): the unstabilized field (what ``auto`` runs) at h and h/2 against Terzaghi.
 - **Terzaghi D.1** (``terzaghi``): relative L2 of the field against the analytic solution.
 - **wave** (``wave``): a wave-dominated column with a drained, harmonically loaded top against its h/4.
@@ -13,7 +15,8 @@
 - **modes**: the least damped eigenmodes of the linearized step (``stability.modes``) of a permeable
   column (k = 0.05 m/s, Kw = 1e9 Pa) at h and h/2: the slow-decaying skeleton modes' frequency ∝ 1/h.
 
-    python -m benchmarks.stabilization_study   # ~12 min on 2 cores -> results/stabilization_study.json
+    python -m benchmarks.stabilization_study   # ~35 min on 2 cores -> results/stabilization_study.json
+    python -m benchmarks.stabilization_study --only cut   # one part -> results/stabilization_study_cut.json
 """
 
 from __future__ import annotations
@@ -71,6 +74,35 @@ def column():
             label, ref = refs[t]
             e = np.asarray(snap["points_pw"]) - ref
             row[f"t={t:g}"] = {"reference": label, "max": float(np.abs(e).max()), "rms": float(np.sqrt(np.mean(e**2)))}
+        rows.append(row)
+        print(row, flush=True)
+    return rows
+
+
+def column_probes():
+    """The column's field error where probes read it, at the centre line's node depths (not at the points):
+    none / auto / adaptive against the unstabilized h/4, at 0.05 and 0.5 s (max, rms [Pa])."""
+    import otmjax
+    from otmjax import scenes
+    from otmjax.stabilization import NONE
+    from otmjax.step import build_model, field_weights
+
+    coarse, params = scenes.consolidation(snapshot_times=(0.05, 0.5), t_end=0.5)
+    nodes = np.asarray(coarse.nodes)
+    line = np.isclose(nodes[:, 0], np.median(nodes[:, 0])) & (nodes[:, 1] < nodes[:, 1].max() - 1e-9)
+    positions = nodes[line]  # below the drained top, where the field is 0 in every run
+    sc, p, nodal = _column_field(2, 0.5, (0.05, 0.5))
+    ref = _read(sc, p, nodal, positions)
+    N, nbr = (np.asarray(a) for a in field_weights(coarse, params, build_model(coarse, params, NONE).grid, positions))
+    rows = []
+    for name in ("none", "auto", "adaptive"):
+        res = otmjax.simulate(coarse, params, stabilization=name, chunk=2000)
+        row = {"strategy": name, "ran": res.info["stabilization"]}
+        for snap in res.snapshots:
+            t = round(snap["t"], 2)
+            if t in ref:
+                e = (N * np.asarray(snap["nodes_pw_coefficients"])[nbr]).sum(1) - ref[t]
+                row[f"t={t:g}"] = {"max": float(np.abs(e).max()), "rms": float(np.sqrt(np.mean(e**2)))}
         rows.append(row)
         print(row, flush=True)
     return rows
@@ -255,7 +287,7 @@ def _modes_figure(shapes):
     plt.close(fig)
 
 
-PARTS = ("column", "column75", "terzaghi", "wave", "cut", "modes")
+PARTS = ("column", "column_probes", "column75", "terzaghi", "wave", "cut", "modes")
 
 
 def main(argv=None):

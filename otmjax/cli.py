@@ -39,8 +39,8 @@ def _parser():
                    "when resuming)")
     r.add_argument("--integrator", default=None, help="leapfrog | predictor-corrector (default: leapfrog, or "
                    "the scene file's)")
-    r.add_argument("--stabilization", default=None, help="auto | plastic | adaptive | local | projection | stable-pairing | dme | "
-                   "none (default: auto, chosen per scene and said in the summary, or the scene file's)")
+    r.add_argument("--stabilization", default=None, help="adaptive | auto | plastic | local | projection | stable-pairing | dme | "
+                   "none (default: adaptive, or the scene file's; auto: chosen per scene, said in the summary)")
     r.add_argument("--unstabilized", action="store_true", help="stabilization none with the default integrator")
     r.add_argument("--tau0", type=float, default=None, help="stabilization factor τ0 of α = τ0 h/(ρ Vc)")
     r.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
@@ -115,7 +115,7 @@ def _main(argv=None) -> int:
 
     jax.config.update("jax_enable_x64", args.dtype == "float64")
 
-    from . import SaveAt, simulate
+    from . import SaveAt, simulate, stabilization
     from .io import load_checkpoint
 
     overrides = {} if args.tau0 is None else {"tau0": args.tau0}
@@ -129,7 +129,7 @@ def _main(argv=None) -> int:
         args.dt_factor = 0.8 if args.dt_factor is None else args.dt_factor
         _outputs(args)
         start = load_checkpoint(args.resume) if args.resume else None
-        stab = "none" if args.unstabilized else (args.stabilization or "auto")
+        stab = "none" if args.unstabilized else (args.stabilization or stabilization.DEFAULT)
         if args.record_every is None:
             t_end = scene.t_end if args.t_end is None else args.t_end
             record_every = _record_every(scene, params, args, t_end - (0.0 if start is None else start.state.t))

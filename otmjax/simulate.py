@@ -182,7 +182,7 @@ def simulate(
     dt: float | None = None,
     dt_factor: float = 0.8,
     integrator="leapfrog",
-    stabilization="auto",
+    stabilization=_stabilization.DEFAULT,
     snapshot_times=None,
     chunk: int = 2000,
     adjoint=None,
@@ -204,8 +204,8 @@ def simulate(
             is refused before the first step unless ``check_cfl=False``. The step is adjusted down so
             that a whole number of steps ends exactly at t_end.
         integrator: "leapfrog" (default, stable undrained) or "predictor-corrector" (the paper's), or an
-            integrator object. stabilization: "auto" (default: ``stabilization.choose`` per scene and
-            integrator, its reason in ``info["stabilization_choice"]``), "plastic", "adaptive", "local",
+            integrator object. stabilization: "adaptive" (default), "auto" (``stabilization.choose`` per
+            scene and integrator, its reason in ``info["stabilization_choice"]``), "plastic", "local",
             "projection", "stable-pairing", "dme", "none".
         saveat: ``SaveAt(times, every, fn)``: snapshot times, record cadence and a function of the state
             recorded beside the probes (``Result.saved``); ``snapshot_times`` and ``record_every`` are

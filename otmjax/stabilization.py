@@ -20,7 +20,7 @@ Each strategy changes two coefficients of the discrete mass balance, with α = �
   lumped (wide) gradient averages out, see only the compact term and are damped. Using the whole ü
   instead (the DME) would leave div div σ' - ρ div ü behind, which is zero only when undrained.
   Measured (REFERENCE E.4 item 7 set-up): early oscillation cut 6.5× at τ0 = 0.5, CFL 0.8.
-- ``adaptive`` (ours, the default before ``auto``): the projection with α scaled by one global weight
+- ``adaptive`` (ours, the default): the projection with α scaled by one global weight
   W = tanh(K / (q0 U_w)) ∈ [0, 1), K = ½ Σ M v² the kinetic energy and U_w = ½ Σ S pw² the energy stored
   in the compressed pore water (``dynamic_weight``). W ≈ 1 while the response is wave-dominated (K ~ U_w:
   the undrained regime whose spurious pressure modes the stabilization exists to damp) and W → 0 as it
@@ -41,7 +41,7 @@ Each strategy changes two coefficients of the discrete mass balance, with α = �
   region it gives the adaptive one's numbers (column, vertical cut: within 10 % of its field error) for
   two more passes over the stencil (+5 % per step re-mapped, +25 % without, measured at 6,400 points).
 - ``plastic``: ``local`` with α zero at the points of elastic regions (``plastic_mask``).
-- ``auto`` (the default; ``choose``): a strategy per scene and integrator, said in ``info``. With the
+- ``auto`` (opt-in; ``choose``): a strategy per scene and integrator, said in ``info``. With the
   leapfrog, ``none`` where every law is elastic and ``plastic`` where one is plastic; with the
   predictor-corrector, ``stable-pairing``. Why: judged in the field (pw at the points) against refined runs
   (benchmarks/stabilization_study.py), every stabilization is *less* accurate than none on the paper's
@@ -50,7 +50,12 @@ Each strategy changes two coefficients of the discrete mass balance, with α = �
   the unstabilized field is rough (14.5 kPa mean deviation at 5 s, against 0.47 with ``local``) and does
   not converge. Limit: the rule reads the law, not the field; an *elastic* cut was measured as rough
   (1.9 % of its peak), and ``auto`` would run it unstabilized: a local indicator that tells the cut's
-  roughness from the column's physical early waves was not found (README, "Judged in the field").
+  roughness from the column's physical early waves was not found (README, "Judged in the field"). Why it
+  is not the default: unstabilized, the equal-order mode that the field does not show *at the points*
+  shows between them, where probes read it. On the column at the node depths (the probes') against h/4,
+  none is 0.319 / 2.02 Pa max at 0.05 / 0.5 s against adaptive's 0.218 / 0.908; the strip footing's probe peak from a triangle mesh differs
+  from the box layout's by 6.6 % (meshio mesh) and 115 % (the gmsh example's) unstabilized, within 2 %
+  with ``adaptive`` (tests/test_conditions.py, tests/test_scenefile.py).
 """
 
 from __future__ import annotations
@@ -131,7 +136,7 @@ ADAPTIVE = Stabilization("adaptive", +1, 0, True, sensor_q0=0.01)
 # the adaptive projection in local form, its weight W per region (a scene without regions: one W)
 LOCAL = Stabilization("local", 0, 0, False, sensor_q0=0.01, local=True)
 
-# the local one in the regions of plastic laws only: what ``auto`` (the default) gives a scene with a plastic
+# the local one in the regions of plastic laws only: what ``auto`` gives a scene with a plastic
 # law (module docstring). From the start, not from the onset of plastic flow: the vertical cut is rough while
 # still elastic (mean deviation 1.9-2.4 kPa at 0.05-0.1 s unstabilized, 0.4-0.7 kPa stabilized); an onset at a
 # region-mean εᵖ of 1e-4 left 0.76 kPa at 0.25 s, against 0.60 from the start (measured, 12 x 12 cells).
@@ -139,6 +144,7 @@ PLASTIC = Stabilization("plastic", 0, 0, False, sensor_q0=0.01, local=True, plas
 
 STABILIZATIONS = {s.name: s for s in (NONE, DME, STABLE_PAIRING, PROJECTION, ADAPTIVE, LOCAL, PLASTIC)}
 AUTO = "auto"
+DEFAULT = "adaptive"  # simulate's, make_step's and the CLI's
 
 
 def choose(scene, integrator="leapfrog") -> tuple[Stabilization, str]:
@@ -165,7 +171,7 @@ def refuse_unused_tau0(names, scene, sim_kwargs, what: str) -> None:
     if not any(name.split("@")[0] == "tau0" for name in names):
         return
     kwargs = sim_kwargs or {}
-    name, integrator = kwargs.get("stabilization", AUTO), kwargs.get("integrator", "leapfrog")
+    name, integrator = kwargs.get("stabilization", DEFAULT), kwargs.get("integrator", "leapfrog")
     stab = get(name, scene, integrator)
     if not stab.uses_alpha:
         why = f" (auto chose it: {choose(scene, integrator)[1]})" if name == AUTO else ""

@@ -40,7 +40,6 @@ def test_full_during_waves():
     assert float(dynamic_weight(s.mass, s.v, s.storage, s.pw, ADAPTIVE.sensor_q0)) > 0.9
 
 
-@pytest.mark.slow  # ~24 s on 2 cores: adaptive is no longer the default (auto: none on this elastic column)
 def test_adaptive_with_weight_one_is_the_projection():
     # with q0 → 0 the weight is tanh(∞) = 1 as soon as anything moves: identical to the projection to round-off
     scene, params = scenes.get("consolidation", height=4.0, spacing=GRADED)

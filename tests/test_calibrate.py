@@ -59,9 +59,9 @@ def test_tau0_is_refused_where_the_run_adds_no_alpha(data):
     # auto runs this elastic column unstabilized: τ0 would move nothing (a zero gradient), so naming it is
     # an error that says why and what to pass, before any run (the same for sweeps and sensitivities)
     with pytest.raises(ValueError, match=r"fit names 'tau0', but stabilization 'none' adds no α.*no plastic law"):
-        calibrate(SCENE, TRUE, data, fit=("k", "tau0"))
-    with pytest.raises(ValueError, match=r"the batch names 'tau0'"):
-        otmjax.sweep(SCENE, otmjax.batch_params(TRUE, tau0=[0.25, 0.5]), t_end=T_END)
+        calibrate(SCENE, TRUE, data, fit=("k", "tau0"), sim_kwargs={"stabilization": "auto"})
+    with pytest.raises(ValueError, match=r"the batch names 'tau0', but stabilization 'none'"):
+        otmjax.sweep(SCENE, otmjax.batch_params(TRUE, tau0=[0.25, 0.5]), t_end=T_END, stabilization="none")
 
 
 def test_unknown_field_raises_with_the_valid_names(data):

@@ -13,9 +13,7 @@ def test_run_writes_h5_and_plot(tmp_path, capsys):
     code = cli.main(["run", "terzaghi", "--t-end", "0.02", "--out", str(out), "--plot", str(png), "--quiet"])
     assert code == 0
     back = read_h5(out)
-    # auto: an elastic scene with the leapfrog runs unstabilized, and the file says why
-    assert back.attrs["scene"] == "terzaghi" and back.attrs["stabilization"] == "none"
-    assert "no plastic law" in back.attrs["stabilization_choice"]
+    assert back.attrs["scene"] == "terzaghi" and back.attrs["stabilization"] == "adaptive"
     assert png.stat().st_size > 10_000  # a real figure, not an empty file
     assert "probe z=1" in capsys.readouterr().out
 

@@ -19,13 +19,11 @@ def _oscillation(stabilization, t=0.05, **kw):
     return scenes.profile_metrics(scene, params, res.snapshots[-1])
 
 
-# slow: ~20 s each on 2 cores; no longer the default's claim (auto runs this elastic column unstabilized, the
-# more accurate field against refined runs: benchmarks/stabilization_study.py)
-@pytest.mark.slow
-@pytest.mark.parametrize("stabilization", ["adaptive", "projection"])
+# the always-on projection slow (~20 s on 2 cores): the default's claim stays in the default suite
+@pytest.mark.parametrize("stabilization", ["adaptive", pytest.param("projection", marks=pytest.mark.slow)])
 def test_stabilization_cuts_early_oscillation_five_times(stabilization):
     # REFERENCE E.4 item 7: the unstabilized 2-D column alternates high/low near the drained top at early
-    # times (measure ~10 at 0.05 s); the bar for the former default was a cut of at least 5x.
+    # times (measure ~10 at 0.05 s); the bar for our default is a cut of at least 5x.
     none = _oscillation("none")
     ours = _oscillation(stabilization)
     assert none["oscillation"] > 5.0  # the pathology is there to be cured

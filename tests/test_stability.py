@@ -43,12 +43,12 @@ def test_stable_pairing_is_stable_inside_its_window():
 
 
 @pytest.mark.parametrize("stabilization", [pytest.param(s, marks=pytest.mark.slow)
-                                           for s in ("projection", "adaptive", "auto-drained")]
-                         + ["auto"])  # the default's undrained claim stays in the default suite (~20 s)
+                                           for s in ("projection", "auto", "auto-drained")]
+                         + ["adaptive"])  # the default's claim stays in the default suite (~50 s)
 def test_leapfrog_is_stable_at_cfl_0_8(stabilization):
     # E.4 item 4: the staggered ordering is stable without stabilization (auto on this elastic column: none),
     # and ours keep it stable (the adaptive one is linearized fully on, W = 1: its weight only scales that
-    # operator down; the plastic strategy is test_stabilization's local one). The default's check on a
+    # operator down; the plastic strategy is test_stabilization's local one). auto's check on a
     # 1 m column (15 nodes against 21: a third of the eigenvalue work), undrained at 0.8 h/Vc and drained
     # (k = 1e-3 m/s) at the dt simulate chooses: 0.8 x the pore-pressure diffusion bound, which governs
     # there (at 0.8 h/Vc rho = 9.7)

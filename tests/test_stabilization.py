@@ -185,4 +185,6 @@ def test_auto_stabilizes_the_vertical_cut_whose_field_is_rough_without(cells):
         res = otmjax.simulate(scene, params, t_end=0.5, dt=1e-3, stabilization=s, chunk=500)
         snap = res.snapshots[-1]
         rough[s] = field_roughness(np.asarray(snap["points_x"]), np.asarray(snap["points_pw"]))
+        if s == "auto":  # and it says what it chose
+            assert res.info["stabilization"] == "plastic" and "DruckerPrager" in res.info["stabilization_choice"]
     assert rough["auto"] <= 500.0 and rough["none"] > 2500.0, rough

@@ -87,7 +87,7 @@ _SHARDED = textwrap.dedent("""
     sys.path.insert(0, {tests!r})
     import test_sweep as t
     from otmjax.sweep import sweep
-    res = sweep(t.SCENE, t.BATCH, t_end=t.T_END)
+    res = sweep(t.SCENE, t.BATCH, t_end=t.T_END, stabilization=t.STAB)
     np.save({out!r}, np.asarray(res.probes["z=1"]["pw"]))
     print(json.dumps({{"device_count": jax.device_count(), "devices": res.info["devices"]}}))
 """)

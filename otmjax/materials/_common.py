@@ -30,7 +30,7 @@ JACOBI_SWEEPS = 4  # cyclic Jacobi on 3×3 reaches round-off in 4 sweeps (tests/
 class Material(eqx.Module):
     """A constitutive law: Kirchhoff effective stress from the deformation, with per-point history."""
 
-    # whether the law can flow plastically (εᵖ > 0): the ``auto`` stabilization stabilizes only such regions
+    # whether the law can flow plastically (εᵖ > 0): stabilization "auto" stabilizes only such regions
     plastic: ClassVar[bool] = True
 
     @abc.abstractmethod
