@@ -112,6 +112,7 @@ def test_region_weights_are_the_adaptive_weight_of_each_region(built):
     np.testing.assert_allclose(region_weights(model, s, v, pw, 0.01), dynamic_weight(s.mass, v, s.storage, pw, 0.01))
 
 
+@pytest.mark.slow  # ~44 s on 2 cores; local and plastic are opt-in (the default is adaptive)
 def test_gradient_through_a_run_with_the_local_strategy_matches_central_differences():
     # the per-region W, the support averages and the flux are smooth in τ0: d/dτ0 of Σ pw² at two probes over
     # a 0.05 s run (the column's waves: W ≈ 1) against central differences (h = 1e-4: measured 1.0e-8 apart;
@@ -170,6 +171,7 @@ def test_in_a_scene_with_a_plastic_layer_only_that_layer_is_stabilized():
     assert flux[far_clay].max() < 1e-3 * full[far_clay].max()
 
 
+@pytest.mark.slow  # ~27 s on 2 cores; auto is opt-in: the default suite checks its choice (above)
 @pytest.mark.parametrize("cells", [12])
 def test_auto_stabilizes_the_vertical_cut_whose_field_is_rough_without(cells):
     # The cut (Drucker-Prager, psi = 0, undrained) is the scene that needs a stabilization: unstabilized,
