@@ -109,7 +109,7 @@ def column_probes():
 
 
 def column75():
-    """The column at 7.5 s (what ``auto`` runs it with: unstabilized) at h and h/2 against Terzaghi, in the
+    """The column at 7.5 s unstabilized (what ``auto`` runs it with) at h and h/2 against Terzaghi, in the
     field at the centre line's node depths: whether the error below 1 m is discretization (it converges)."""
     import otmjax
     from otmjax import scenes
@@ -119,7 +119,7 @@ def column75():
         f = 2**level
         scene, params = scenes.consolidation(spacing=((9.0, 0.5 / f), (1.0, 0.25 / f)), snapshot_times=(), t_end=7.5)
         clock = stopwatch()
-        res = otmjax.simulate(scene, params, t_end=7.5, chunk=5000)
+        res = otmjax.simulate(scene, params, t_end=7.5, stabilization="none", chunk=5000)
         m = scenes.profile_metrics(scene, params, res.snapshots[-1])
         rows.append({"h": f"h/{f}", "ran": res.info["stabilization"], "wall_s": clock(), **m})
         print(rows[-1], flush=True)

@@ -63,6 +63,7 @@ def test_saveat_refuses_bad_input_before_the_first_step():
         simulate(SCENE, PARAMS, t_end=0.01, dt=DT, saveat=SaveAt(fn=bad))
 
 
+@pytest.mark.slow  # ~28 s on 2 cores (a cut run through the CLI); SaveAt's reaction is checked by the tests above
 def test_the_cli_writes_the_reaction_history_of_a_scene_with_prescribed_nodes(tmp_path):
     # on the landed main the CLI rebuilt the model after the run to print the final reaction, and the file
     # had no reaction at all
