@@ -16,6 +16,12 @@ def depth_profile(scene, snapshot, field="nodes_pw"):
     return depth[order], np.asarray(snapshot[field])[on][order]
 
 
+def coefficients_key(snapshot) -> str:
+    """The snapshot's key of the nodal LME coefficients (files written before the nodal field was added
+    hold them as ``nodes_pw``)."""
+    return "nodes_pw_coefficients" if "nodes_pw_coefficients" in snapshot else "nodes_pw"
+
+
 def field_profile(scene, params, snapshot, depth=201):
     """(depth, pw) of the pw *field* Σ N_a pw_a along the scene's vertical profile line (initial
     configuration, as the probes read it) at ``depth`` [m] below the top (or that many even depths): the
@@ -30,9 +36,7 @@ def field_profile(scene, params, snapshot, depth=201):
     n = len(depth)
     model = build_model(scene, params, get("none"))
     N, nbr = field_weights(scene, params, model.grid, np.stack([np.full(n, x0), top - depth], axis=1))
-    # the coefficients (files written before the nodal field was added hold them as nodes_pw)
-    coefficients = snapshot["nodes_pw_coefficients" if "nodes_pw_coefficients" in snapshot else "nodes_pw"]
-    pw = np.einsum("qk,qk->q", np.asarray(N), np.asarray(coefficients)[np.asarray(nbr)])
+    pw = np.einsum("qk,qk->q", np.asarray(N), np.asarray(snapshot[coefficients_key(snapshot)])[np.asarray(nbr)])
     return depth, pw
 
 

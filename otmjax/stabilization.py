@@ -65,7 +65,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import kernels
+from . import kernels, regions
 from .analytic import p_wave_speed
 
 
@@ -168,7 +168,7 @@ def choose(scene, integrator="leapfrog") -> tuple[Stabilization, str]:
 def refuse_unused_tau0(names, scene, sim_kwargs, what: str) -> None:
     """Refuse τ0 among ``names`` (a fit, a sweep's fields, ``wrt``) where the strategy the run would use
     adds no α = τ0 h/(ρ Vc): τ0 would move nothing (a zero gradient, identical members)."""
-    if not any(name.split("@")[0] == "tau0" for name in names):
+    if not any(regions.split_name(name)[0] == "tau0" for name in names):
         return
     kwargs = sim_kwargs or {}
     name, integrator = kwargs.get("stabilization", DEFAULT), kwargs.get("integrator", "leapfrog")
@@ -181,7 +181,7 @@ def refuse_unused_tau0(names, scene, sim_kwargs, what: str) -> None:
 
 def _laws(scene) -> tuple:
     """The law of each region (one entry for a scene without regions)."""
-    return (scene.region_materials or (scene.material,) * len(scene.regions)) if scene.regions else (scene.material,)
+    return regions.materials(scene) or (scene.material,)
 
 
 def plastic_mask(scene) -> np.ndarray:

@@ -217,9 +217,9 @@ def profile_metrics(scene: Scene, params: Params, snapshot, *, field: bool = Tru
     ``analytic.oscillation_measure``), the largest error against Terzaghi below 1 m and 2 m depth [Pa]
     and the boundary-layer values at 0.25 and 0.5 m depth with Terzaghi's.
     """
-    from ..plotting import depth_profile, field_profile
+    from ..plotting import coefficients_key, depth_profile, field_profile
 
-    depth, pw = depth_profile(scene, snapshot, "nodes_pw_coefficients" if "nodes_pw_coefficients" in snapshot else "nodes_pw")
+    depth, pw = depth_profile(scene, snapshot, coefficients_key(snapshot))
     if field:
         depth, pw = field_profile(scene, params, snapshot, depth)
     t = snapshot["t"]
