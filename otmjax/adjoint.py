@@ -19,6 +19,7 @@ import jax.numpy as jnp
 from . import checks as _checks
 from . import conditions as _conditions
 from . import plates as _plates
+from . import stabilization as _stabilization
 from .saveat import SaveAt
 
 
@@ -319,20 +320,18 @@ def get(adjoint) -> AbstractAdjoint:
     return adjoint
 
 
-def make_step(scene, params, *, integrator="leapfrog", stabilization=None, dtype=None):
+def make_step(scene, params, *, integrator="leapfrog", stabilization=_stabilization.DEFAULT, dtype=None):
     """``(init, step)`` for a loop of your own (as jax-md's ``simulate.nve``): ``init()`` is the state at rest,
     ``step(state, dt)`` the state one step later, health checks included (``state.status``). Both pure
     and jittable; ``step.model`` is the built model (probe weights, neighbour grid) for reading fields, and
     ``step.run(state, dt, n) -> (state, records)`` the jitted loop ``simulate`` compiles: ``n`` (static)
     steps in one ``lax.scan``, recording time and probes at each (what ``benchmarks/`` time). Build them
-    inside a differentiated function to differentiate with respect to ``params``. ``stabilization``: a name
-    or strategy, None for simulate's default."""
+    inside a differentiated function to differentiate with respect to ``params``."""
     from . import integrators as _integrators
-    from . import stabilization as _stabilization
     from .step import build_model, initial_state
 
     integ = _integrators.get(integrator)
-    model = build_model(scene, params, _stabilization.get(stabilization or _stabilization.DEFAULT, scene, integ))
+    model = build_model(scene, params, _stabilization.get(stabilization, scene, integ))
 
     def init():
         return initial_state(model, params, dtype)

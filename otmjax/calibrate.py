@@ -28,7 +28,7 @@ from .regions import split_name
 from .scene import Scene
 from .series import QUANTITIES, RECORDS, interpolate_history, read_series_csv, series  # noqa: F401 (its API)
 from .series import check_data as _check_data
-from .sweep import _SIMULATE_DEFAULTS, time_step, traced_run
+from .sweep import _SIMULATE_DEFAULTS, run_stabilization, time_step, traced_run
 from .timestep import critical_time_step
 
 # Fields the CFL bound h/Vc depends on: fitting one needs a fixed dt (the bound would move under the fit).
@@ -351,9 +351,7 @@ def _steps_needed(scene, params, kwargs, factor):
     step, on the host): the model and first state built once (only k and τ0 move the bound here)."""
     from .step import build_model, initial_state
 
-    stab = _stabilization.get(kwargs.get("stabilization", _SIMULATE_DEFAULTS["stabilization"]), scene,
-                              kwargs.get("integrator", _SIMULATE_DEFAULTS["integrator"]))
-    model = build_model(scene, params, stab)
+    model = build_model(scene, params, run_stabilization(scene, kwargs))
     state, dt_crit = initial_state(model, params), critical_time_step(scene, params)
 
     def steps(p):

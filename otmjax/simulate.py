@@ -285,7 +285,8 @@ def _plan(scene, params, t_end, dt, dt_factor, integrator, stabilization, save, 
           dtype, initial_state, allow_changes, warn_steps, meter) -> _Run:
     """Check the inputs that need the model, build it and the first state, and choose dt and the chunks."""
     integ, adjoint = _integrators.get(integrator), _adjoints.get(adjoint)
-    stab = _stabilization.get(stabilization, scene, integ)
+    stab, stab_choice = (_stabilization.choose(scene, integ) if stabilization == _stabilization.AUTO
+                         else (_stabilization.get(stabilization), None))
     t_end = float(scene.t_end if t_end is None else t_end)
     if not (t_end > 0 and math.isfinite(t_end)):
         raise ValueError(f"t_end = {t_end!r} must be > 0 s and finite")
@@ -335,8 +336,7 @@ def _plan(scene, params, t_end, dt, dt_factor, integrator, stabilization, save, 
     runner = adjoint.runner(traced, capacity, _saveat.SaveAt(fn=save.fn, every=every), in_graph, chunk=chunk)
     return _Run(scene, params, model, integ, stab, save, state, t0, dt, dt_crit, dt_diff, n_steps,
                 max(1, min(int(adjoint.loop_length(n_steps, chunk, traced)), n_steps)), capacity, snap_steps, traced,
-                runner, meter, warn_steps,
-                _stabilization.choose(scene, integ)[1] if stabilization == _stabilization.AUTO else None)
+                runner, meter, warn_steps, stab_choice)
 
 
 def _loop(run: _Run, stop) -> Result:

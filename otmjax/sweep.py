@@ -113,13 +113,18 @@ def time_step(scene: Scene, params_list, sim_kwargs: dict) -> float:
         raise_ = [name for name in names if split_name(name)[0] in ("k", "tau0")]
         params_list = [params_list[0].replace(**{name: max(float(p.get(name)) for p in params_list)
                                                  for name in raise_})]
-    stab = _stabilization.get(sim_kwargs.get("stabilization", _SIMULATE_DEFAULTS["stabilization"]), scene,
-                              sim_kwargs.get("integrator", _SIMULATE_DEFAULTS["integrator"]))
+    stab = run_stabilization(scene, sim_kwargs)
     bound = min(critical_time_step(scene, p) for p in params_list)
     for p in params_list:
         model = build_model(scene, p, stab)
         bound = min(bound, diffusion_time_step(model, p, initial_state(model, p)))
     return factor * bound
+
+
+def run_stabilization(scene: Scene, sim_kwargs: dict):
+    """The strategy a run of ``scene`` with ``sim_kwargs`` uses (simulate's defaults where not given)."""
+    return _stabilization.get(sim_kwargs.get("stabilization", _SIMULATE_DEFAULTS["stabilization"]), scene,
+                              sim_kwargs.get("integrator", _SIMULATE_DEFAULTS["integrator"]))
 
 
 def traced_run(scene: Scene, params: Params, **sim_kwargs):
