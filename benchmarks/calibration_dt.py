@@ -1,6 +1,8 @@
 """Calibration from a start 10× off with each iterate at its own time step (``adjoint.Bounded``, the default
 when no dt is given) against one dt fixed at the start's bound (what calibrate did before), each with
-Adam's gradient by forward mode (the default for ≤ 4 fields) and by reverse mode.
+Adam's gradient by forward mode (the default for ≤ 4 fields) and by reverse mode; and Levenberg–Marquardt
+(10 steps at most) the same two ways, and from 10× below without an upper bound (a trial point asks for
+more steps than compiled: taken again in a program compiled for them).
 
 Run ``python -m benchmarks.calibration_dt``; writes benchmarks/results/calibration_dt.json.
 
@@ -39,15 +41,21 @@ def main(steps: int = 30):
     start = true.replace(k=1e-1)
     dt_start = time_step(scene, [start], {})
     rows = []
-    cases = (("per-iterate dt, forward-mode gradient", None, "forward"),
-             ("per-iterate dt, reverse mode", None, "reverse"),
-             ("dt fixed at the start's bound, forward", {"dt": dt_start}, "forward"),
-             ("dt fixed at the start's bound, reverse", {"dt": dt_start}, "reverse"))
-    for label, sim_kwargs, gradient in cases:
+    bounds = {"k": (1e-3, 1e-1)}
+    cases = (("per-iterate dt, forward-mode gradient", None, "forward", "adam", start, bounds),
+             ("per-iterate dt, reverse mode", None, "reverse", "adam", start, bounds),
+             ("dt fixed at the start's bound, forward", {"dt": dt_start}, "forward", "adam", start, bounds),
+             ("dt fixed at the start's bound, reverse", {"dt": dt_start}, "reverse", "adam", start, bounds),
+             ("LM, per-iterate dt, forward Jacobian", None, "forward", "levenberg-marquardt", start, bounds),
+             ("LM, dt fixed at the start's bound, forward", {"dt": dt_start}, "forward", "levenberg-marquardt", start,
+              bounds),
+             ("LM from 10x below, no upper bound, per-iterate dt", None, "forward", "levenberg-marquardt",
+              true.replace(k=1e-3), None))
+    for label, sim_kwargs, gradient, method, x0, box in cases:
         load = load_average()[0]
         clock = time.perf_counter()
-        fit = calibrate(scene, start, data, fit=("k",), steps=steps, bounds={"k": (1e-3, 1e-1)}, sim_kwargs=sim_kwargs,
-                        gradient=gradient)
+        fit = calibrate(scene, x0, data, fit=("k",), steps=steps if method == "adam" else 10, bounds=box,
+                        sim_kwargs=sim_kwargs, gradient=gradient, method=method)
         wall = time.perf_counter() - clock
         dts = np.asarray(fit.info["dt_history"]) if len(fit.info.get("dt_history", ())) else np.full(
             len(fit.loss_history), dt_start)
@@ -55,11 +63,12 @@ def main(steps: int = 30):
                "first_iterate_s": fit.info["iterate_wall_s"][0],  # compiling included
                "per_iteration_s": float(np.mean(fit.info["iterate_wall_s"][1:])), "k": float(fit.params.k),
                "k_error": float(fit.params.k) / float(true.k) - 1, "iterations": len(fit.loss_history),
-               "steps_total": int(np.sum(np.round(t_end / dts))), "dt_first": float(dts[0]), "dt_last": float(dts[-1]),
+               "steps_total": int(np.sum(np.round(t_end / dts))),  # least squares: of the accepted iterates
+               "evaluations": fit.info["steps_run"] + 1, "dt_first": float(dts[0]), "dt_last": float(dts[-1]),
                "compilations": fit.info.get("compilations", 1), "load_average_1min": load}
         rows.append(row)
         print(f"{label:>40}: {wall:6.1f} s total, the first iterate {row['first_iterate_s']:.1f} s (compiling), "
-              f"then {row['per_iteration_s']:.3f} s per iteration, "
+              f"then {row['per_iteration_s']:.3f} s per accepted iteration, {row['evaluations']} evaluations, "
               f"k {row['k']:.5g} ({100 * row['k_error']:+.3f} %), {row['steps_total']} steps in "
               f"{row['iterations']} runs, dt {row['dt_first']:.3g} -> {row['dt_last']:.3g} s, "
               f"{row['compilations']} compilation(s)", flush=True)

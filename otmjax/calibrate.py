@@ -50,7 +50,8 @@ class CalibrationResult(eqx.Module):
     starting values; ``report``: why the loop stopped early (non-finite loss), else None; ``info``: dt,
     t_end, steps run, best step, wall time; ``confidence``: ``leastsquares.Confidence`` at the optimum
     (least-squares methods: covariance, standard errors, intervals, correlations, identifiability). With
-    a least-squares method the histories hold the start and the optimum only.
+    a least-squares method the histories hold its accepted iterates: the start, then each step that
+    lowered the loss (the last one the optimum).
     """
 
     params: Params
@@ -83,9 +84,10 @@ class CalibrationResult(eqx.Module):
 
     def write_h5(self, path, *, start=None, overwrite: bool = False) -> None:
         """Write the fit to an HDF5 file (whole or not at all): attributes fit, method, report; /fitted and
-        /start/<name>; /loss_history, /param_history/<name>, /dt_history (Adam); /predicted/<series>; and with ``confidence``
-        /confidence/{covariance, correlation, eigenvalues, eigenvectors} (θ coordinates, the fitted fields
-        in the ``fit`` order), /confidence/standard_errors/<name>, /confidence/intervals/<name> (low, high),
+        /start/<name>; /loss_history, /param_history/<name>, /dt_history (each iterate at its own dt: Adam's
+        iterates, least squares' start and optimum); /predicted/<series>; and with ``confidence``
+        /confidence/{covariance, correlation, eigenvalues, eigenvectors} (θ coordinates, the fitted fields in
+        the ``fit`` order), /confidence/standard_errors/<name>, /confidence/intervals/<name> (low, high),
         attributes level, dof, residual_variance, report."""
         import h5py
 
@@ -166,7 +168,8 @@ def calibrate(
         weights: ``{series: weight}`` for the default loss (1 where not given).
         optimizer: an ``optax`` transformation (default ``default_optimizer()``), applied in optimizer
             coordinates: log(value) for ``log_space`` fields, value / |start| for the others.
-        steps: optimizer steps (the loss is evaluated steps + 1 times).
+        steps: optimizer steps (the loss is evaluated steps + 1 times; least squares: trial points after
+            the start, accepted or not).
         bounds: ``{name: (low, high)}`` in parameter units, either end None for open; iterates are
             projected onto them after each step (the start too).
         log_space: fields optimized in log space (default: the fitted fields whose valid range is
@@ -177,8 +180,10 @@ def calibrate(
             to the last data time. Without ``dt``, Adam's iterates each run at ``dt_factor`` × their own
             bound (``adjoint.Bounded``: a larger k or τ0 lowers the diffusion bound), compiled once for
             the steps the start and the upper bounds need (again, for more, only if an iterate without an
-            upper bound needs more; ``info["dt_history"]``, ``info["compilations"]``); the least-squares
-            methods run every iterate at the dt of the start and the upper bounds. Fitting a field the CFL
+            upper bound needs more; ``info["dt_history"]``, ``info["compilations"]``); so do the
+            least-squares methods' (a trial point asking for more than compiled is rejected and the solve
+            continues in a program compiled for 1.5 × that; ``dt_history`` holds the start's and the
+            optimum's dt). Fitting a field the CFL
             bound depends on (E, nu, n0, rho_s, rho_w, Kw) needs an explicit ``dt``.
         tol: stop early once an optimizer step moves no coordinate by more than ``tol`` (a relative
             change of the value: coordinates are log values or values in units of the start); for the
@@ -193,9 +198,11 @@ def calibrate(
         robust: "huber" (least squares, with ``noise``): the Huber loss, quadratic within 1.345 σ and
             linear beyond, so outliers pull the fit less (the covariance then is the Gauss-Newton one
             of the robust residuals).
-        gradient: how Adam's gradient is computed: "forward" (one forward-mode tangent per fitted field,
-            memory independent of the run's length), "reverse" (reverse mode, checkpointed when each
-            iterate takes its own dt), or "auto" (default): forward for up to ``FORWARD_FIELDS`` fields.
+        gradient: how the gradient (Adam) or the Jacobian (least squares) is computed: "forward" (one
+            forward-mode tangent per fitted field, memory independent of the run's length), "reverse"
+            (reverse mode, checkpointed; least squares pays one backward pass per residual, batched), or
+            "auto" (default): forward for up to ``FORWARD_FIELDS`` fields (Adam), forward unless the fields
+            outnumber the residuals (least squares).
     Returns:
         ``CalibrationResult``.
     """
@@ -213,7 +220,8 @@ def calibrate(
     kwargs, coords = run_setup(scene, params, fit, t_data, sim_kwargs, log_space, bounds)
     if method != "adam":
         return leastsquares.fit(scene, params, coords, observed, t_data, kwargs, weights=weights, noise=noise,
-                                method=method, steps=steps, tol=tol, level=level, robust=robust)
+                                method=method, steps=steps, tol=tol, level=level, robust=robust, gradient=gradient,
+                                per_iterate=per_iterate, factor=factor)
     loss = loss or (lambda predicted, observed: probe_loss(predicted, observed, weights))
     optimizer = optimizer or default_optimizer()
     if gradient not in ("auto", "forward", "reverse"):

@@ -288,6 +288,9 @@ def _add_calibrate_parser(sub):
     c.add_argument("--tol", type=float, default=None, help="stop once no field changes by more than this")
     c.add_argument("--method", default="adam", choices=["adam", "levenberg-marquardt", "gauss-newton"],
                    help="Adam (optax) or least squares (optimistix), which also reports confidence intervals")
+    c.add_argument("--gradient", default="auto", choices=["auto", "forward", "reverse"],
+                   help="the gradient (Adam) or Jacobian (least squares) by forward or reverse mode (default auto: "
+                   "forward for few fields)")
     c.add_argument("--noise", action="append", default=[], metavar="SERIES=SIGMA",
                    help="the data's noise standard deviation of a series (least squares; default: estimated)")
     c.add_argument("--out", default=None, help="write the fitted values, histories (and confidence) to this JSON "
@@ -326,7 +329,8 @@ def _calibrate(args) -> int:
         optimizer = default_optimizer() if args.lr is None else optax.adam(args.lr, b1=0.5)
         noise = dict(_weight(text, "--noise") for text in args.noise)
         result = calibrate(scene, params, data, fit=fit, optimizer=optimizer, steps=args.steps, bounds=bounds,
-                           sim_kwargs=sim_kwargs, tol=args.tol, weights=weights, method=args.method, noise=noise)
+                           sim_kwargs=sim_kwargs, tol=args.tol, weights=weights, method=args.method, noise=noise,
+                           gradient=args.gradient)
     except (ValueError, TypeError, OSError, KeyError) as err:  # TypeError: an option the builder does not take
         print(f"otmjax: error: {err}", file=sys.stderr)
         return 2

@@ -5,8 +5,17 @@ combination of the fitted fields the data determine poorly.
 
 The residual of series s at its data times is r_s = √w_s (predicted − observed) / σ_s, with σ_s the
 noise level the user gives (``noise``), else the series' scale × √n_s, so that Σ r² is ``probe_loss``.
-The Jacobian is forward mode (one tangent per fitted field: the fitted fields are few). Coordinates are
-``calibrate``'s: log(value) for positive fields, value / |start| for the others.
+Coordinates are ``calibrate``'s: log(value) for positive fields, value / |start| for the others.
+
+The Jacobian (n residuals × p fields) is forward mode unless the fields outnumber the residuals: one run
+carrying p tangents (``streamed_jacobian``: memory independent of the run's length); else reverse mode (the
+run checkpointed, √T memory), n backward passes batched, whatever p is. It is materialized in the solver's
+state, where the confidence reads it at the optimum: no extra run.
+
+The host drives optimistix's solver one step (one evaluation) at a time, so it sees every iterate. Without
+a given dt each evaluation runs at its own bound (``adjoint.Bounded``, as Adam's), compiled for the steps the
+start and the upper bounds need; a step whose trial point asks for more (a start below the truth, no upper
+bound) is taken again, from the same solver state, in a program compiled for 1.5 × what it asked.
 """
 
 from __future__ import annotations
@@ -122,43 +131,94 @@ def huber(r, c: float = HUBER):
     return jnp.where(a <= c, r, jnp.sign(r) * jnp.sqrt(jnp.maximum(2 * c * a - c * c, 0.0)))
 
 
-def programs(scene, params, coords, names, t_data, sigma, kwargs, method, rtol, atol, steps, robust=None):
-    """(solve(θ0, observed) -> (θ, steps, converged), residuals_and_jacobian(θ, observed) -> (r, J, predicted,
-    status)), jitted once per problem (``params`` the values of the fields not fitted, static for the run:
-    γ sizes the neighbour table): the start and the data values are arguments."""
+def _zero_tangent(x):
+    x = jnp.asarray(x)
+    return jnp.zeros_like(x) if jnp.issubdtype(x.dtype, jnp.inexact) else np.zeros(x.shape, jax.dtypes.float0)
+
+
+def streamed_jacobian(residuals):
+    """``residuals(θ, args) -> (r, aux)`` with its JVP taken as J(θ)·dθ, J (n, p) from one run carrying p
+    forward-mode tangents (``vmap`` of ``jvp``: the primal run shared, memory independent of its length).
+    ``jax.linearize`` of the result (what optimistix's ``jac="fwd"`` does) keeps J only; of the bare run it
+    keeps every step's intermediates. ``aux`` is not differentiated (zero tangents)."""
+
+    @jax.custom_jvp
+    def wrapped(theta, args):
+        return residuals(theta, args)
+
+    @wrapped.defjvp
+    def wrapped_jvp(primals, tangents):
+        theta, args = primals
+
+        def tangent(v):
+            return jax.jvp(lambda t: residuals(t, args), (theta,), (v,), has_aux=True)
+
+        r, slopes, aux = jax.vmap(tangent, out_axes=(None, 0, None))(jnp.eye(theta.size, dtype=theta.dtype))
+        return (r, aux), (slopes.T @ tangents[0], jax.tree_util.tree_map(_zero_tangent, aux))
+
+    return wrapped
+
+
+def programs(scene, params, coords, names, t_data, sigma, kwargs, method, rtol, atol, robust=None, *,
+             jac="fwd", max_steps=None, factor=0.8):
+    """(init(θ0, observed) -> state, step(θ, state, observed) -> (θ, state, done, result), held, asked): the
+    solver's start and one step, jitted once per problem (``params`` the values of the fields not fitted,
+    static for the run: γ sizes the neighbour table; the start and the data values are arguments). The
+    host drives the steps: it sees every iterate, and a step whose trial point asked for more steps than
+    are held is taken again in a program compiled for them, from the same state.
+
+    ``jac``: "fwd" (``streamed_jacobian``) or "bwd" (reverse mode). ``max_steps``: None runs every iterate at
+    ``kwargs["dt"]``; else each at ``factor`` × its own bound (``adjoint.Bounded``) up to ``held`` ≥
+    ``max_steps`` steps (whole chunks), and ``asked`` (a host list) collects the iterates θ whose bound
+    asked for more."""
+    from .adjoint import Bounded, Checkpointed
     from .calibrate import interpolate_history, series
     from .scene import fingerprint
     from .sweep import traced_run
 
     key = _key(fingerprint(scene), scene.t_end, sorted(params.as_dict().items()), coords.names, coords.log, coords.scale, np.asarray(coords.low),
                np.asarray(coords.high), names, *(np.asarray(t_data[n]) for n in names), tuple(sigma[n] for n in names),
-               sorted(kwargs.items()), method, rtol, atol, steps, robust)
+               sorted(kwargs.items()), method, rtol, atol, robust, jac, max_steps, factor)
     if key in _PROGRAMS:
         return _PROGRAMS[key]
+    run_kwargs, asked, held = dict(kwargs), [], None
+    if max_steps:  # compiled for one chunk more than it holds: a run that takes it asked for more than held
+        block = math.isqrt(max_steps) or 1
+        held = -(-max_steps // block) * block
+        run_kwargs.update(dt=kwargs["t_end"] / (held + block), adjoint=Bounded(block=block, dt_factor=factor))
+    elif jac == "bwd":
+        run_kwargs.setdefault("adjoint", Checkpointed())  # reverse mode in √T memory
 
+    @jax.jit  # traced once: the solver's init and step, the Jacobians and the start all call it
     def residuals(theta, observed):
-        res = traced_run(scene, coords.params(params, coords.project(theta)), **kwargs)
+        res = traced_run(scene, coords.params(params, coords.project(theta)), **run_kwargs)
         predicted = {n: interpolate_history(res.times, series(res, n), t_data[n]) for n in names}
         r = jnp.concatenate([(predicted[n] - observed[n]) / sigma[n] for n in names])
-        return (huber(r) if robust == "huber" else r), (predicted, res.final.status)
+        r = huber(r) if robust == "huber" else r
+        if max_steps:  # a run above what is held is no evaluation: rejected, and the host told where
+            over = res.final.step > held
+            jax.debug.callback(lambda o, t: asked.append(np.asarray(t)) if o else None, over, theta)
+            r = jnp.where(over, jnp.nan, r)
+        return r, (predicted, res.final.status, res.final.step)
 
-    @jax.jit
-    def solve(theta0, observed):
-        solver = METHODS[method](rtol=rtol, atol=atol)
-        sol = optx.least_squares(residuals, solver, theta0, args=observed, has_aux=True,
-                                 max_steps=steps, throw=False)
-        return coords.project(sol.value), sol.stats["num_steps"], sol.result == optx.RESULTS.successful
+    # the solver's Jacobian materialized ("bwd" in optimistix's terms: J as an array in its state): by reverse
+    # mode, or from the forward tangents of ``streamed_jacobian`` (whose transpose is Jᵀ, J computed forward)
+    fn = streamed_jacobian(residuals) if jac == "fwd" else residuals
+    solver, options, tags = METHODS[method](rtol=rtol, atol=atol), {"jac": "bwd"}, frozenset()
 
-    @jax.jit
-    def residuals_and_jacobian(theta, observed):
-        def with_r(t):
-            r, (predicted, status) = residuals(t, observed)
-            return r, (r, predicted, status)
+    @eqx.filter_jit
+    def init(theta0, observed):
+        f_struct, aux_struct = jax.eval_shape(fn, theta0, observed)
+        return solver.init(fn, theta0, observed, options, f_struct, aux_struct, tags)
 
-        jac, (r, predicted, status) = jax.jacfwd(with_r, has_aux=True)(theta)
-        return r, jac, predicted, status
+    @eqx.filter_jit
+    def step(theta, state, observed):
+        """One solver step (one evaluation at ``state.y_eval``): (accepted θ, state, done, result)."""
+        theta, state, _ = solver.step(fn, theta, observed, options, state, tags)
+        done, result = solver.terminate(fn, theta, observed, options, state, tags)
+        return theta, state, done, result
 
-    _PROGRAMS[key] = (solve, residuals_and_jacobian)
+    _PROGRAMS[key] = (init, step, held, asked)
     return _PROGRAMS[key]
 
 
@@ -185,15 +245,24 @@ def check(method, noise, names, robust=None) -> None:
             raise ValueError(f"noise[{n!r}] = {v!r} must be a standard deviation > 0 in the series' units")
 
 
-def fit(scene, params, coords, observed, t_data, kwargs, *, weights, noise, method, steps, tol, level, robust=None):
-    """``calibrate``'s least-squares path: (CalibrationResult fields) with ``confidence`` at the optimum."""
+def fit(scene, params, coords, observed, t_data, kwargs, *, weights, noise, method, steps, tol, level, robust=None,
+        gradient="auto", per_iterate=False, factor=0.8):
+    """``calibrate``'s least-squares path: (CalibrationResult fields) with ``confidence`` at the optimum.
+    ``gradient``: "forward", "reverse" or "auto" (forward unless the fields outnumber the residuals);
+    ``per_iterate``: each iterate at ``factor`` × its own bound (dt not given), else at ``kwargs["dt"]``."""
     import time
 
-    from .calibrate import CalibrationResult
+    from .calibrate import CalibrationResult, _steps_needed
 
     names = tuple(observed)
     noise = dict(noise or {})
     check(method, noise, names, robust)
+    if gradient not in ("auto", "forward", "reverse"):
+        raise ValueError(f"gradient = {gradient!r}: use 'auto', 'forward' or 'reverse'")
+    # forward mode costs a tangent per field, reverse mode a backward pass per residual: forward unless the
+    # fields outnumber the residuals (per-point fields against a few curves)
+    n_residuals = sum(int(np.asarray(observed[n]).size) for n in names)
+    jac = "fwd" if gradient == "forward" or (gradient == "auto" and len(coords.names) <= n_residuals) else "bwd"
     w = dict(weights or {})
     sigma = {}
     for n in names:
@@ -201,27 +270,63 @@ def fit(scene, params, coords, observed, t_data, kwargs, *, weights, noise, meth
         base = float(noise[n]) if noise else max(float(np.max(np.abs(obs))), 1e-300) * math.sqrt(obs.size)
         sigma[n] = base / math.sqrt(w.get(n, 1.0))
     tol = 1e-8 if tol is None else tol
-    solve, res_jac = programs(scene, params, coords, names, t_data, sigma, kwargs, method, tol, tol, steps, robust)
+    t_end = kwargs["t_end"]
+    max_steps = max(1, math.ceil(t_end / kwargs["dt"] - 1e-9)) if per_iterate else None
+
+    def compiled(max_steps):
+        return programs(scene, params, coords, names, t_data, sigma, kwargs, method, tol, tol, robust, jac=jac,
+                        max_steps=max_steps, factor=factor)
+
+    steps_needed = None
     start = time.perf_counter()
-    theta0 = coords.project(coords.start)
-    r0, _, predicted0, _ = res_jac(theta0, observed)
-    theta, n_steps, ok = solve(theta0, observed)
-    r, jac, predicted, status = res_jac(theta, observed)
+    theta = coords.project(coords.start)
+    init, step, held, asked = compiled(max_steps)
+    state = init(theta, observed)
+    caps, thetas, losses, norms, dts, walls = [held], [], [], [], [], []
+    evaluations, done, result = 0, False, None
+    while not done and evaluations < steps + 1:  # the start, then up to ``steps`` trial points
+        clock = time.perf_counter()
+        asked.clear()
+        new_theta, new_state, done, result = step(theta, state, observed)
+        done = bool(done) or not bool(result == optx.RESULTS.successful)  # (waits for the step)
+        if per_iterate and asked:  # its trial point asked for more steps than held: again, with them
+            steps_needed = steps_needed or _steps_needed(scene, params, kwargs, factor)
+            need = steps_needed(coords.params(params, coords.project(jnp.asarray(asked[-1]))))
+            init, step, held, asked = compiled(math.ceil(1.5 * max(need, held)))  # grows, whatever the host says
+            caps.append(held)
+            done = False
+            continue
+        evaluations += 1
+        accepted = evaluations == 1 or bool(new_state.num_accepted_steps > state.num_accepted_steps)
+        theta, state = new_theta, new_state
+        if accepted:  # the history holds the accepted iterates: the start, then each improvement
+            thetas.append(np.asarray(theta))
+            r, J = state.f_info.residual, state.f_info.jac.as_matrix()
+            losses.append(float(jnp.sum(r**2)))  # Σ r²: probe_loss without given noise
+            norms.append(2.0 * float(jnp.linalg.norm(J.T @ r)))
+            dts.append(t_end / int(state.aux[2]) if per_iterate else kwargs["dt"])
+            walls.append(time.perf_counter() - clock)
+            if evaluations == 1:
+                predicted0 = state.aux[0]
+    ok = done and bool(result == optx.RESULTS.successful)
+    r, J = state.f_info.residual, state.f_info.jac.as_matrix()
+    predicted, status = state.aux[0], state.aux[1]
     wall = time.perf_counter() - start
     report = None
     if int(status):
         from .checks import check_name
 
         report = f"the run at the optimum ({coords.describe(theta)}) failed the {check_name(status)} check"
-    elif not bool(ok):
-        report = f"{method} stopped after {int(n_steps)} steps without meeting its tolerance {tol:g}"
-    conf = confidence(coords, theta, r, jac, bool(noise), level)
-    loss = lambda r: float(jnp.sum(r**2))  # Σ r²: probe_loss without given noise
-    history = {name: np.array([float(coords.value(theta0, j)), float(coords.value(theta, j))])
+    elif not ok:
+        report = f"{method} stopped after {evaluations - 1} steps without meeting its tolerance {tol:g}"
+    conf = confidence(coords, theta, r, J, bool(noise), level)
+    history = {name: np.array([float(coords.value(jnp.asarray(t), j)) for t in thetas])
                for j, name in enumerate(coords.names)}
-    norms = np.array([float(jnp.linalg.norm(jac.T @ r)) * 2.0])
-    info = {"t_end": kwargs["t_end"], "dt": kwargs["dt"], "steps_run": int(n_steps), "best_step": 1,
-            "wall_time_s": wall, "log_space": coords.log_names, "method": method, "robust": robust}
+    info = {"t_end": t_end, "dt": dts[-1], "steps_run": evaluations - 1, "best_step": len(losses) - 1,
+            "wall_time_s": wall, "log_space": coords.log_names, "method": method, "robust": robust,
+            "gradient": "forward" if jac == "fwd" else "reverse", "dt_per_iterate": per_iterate,
+            "dt_history": tuple(dts) if per_iterate else (), "iterate_wall_s": tuple(walls),
+            "max_steps": caps[-1], "compilations": len(caps)}
     as_np = lambda d: {k: np.asarray(v) for k, v in d.items()}
-    return CalibrationResult(coords.params(params, theta), np.array([loss(r0), loss(r)]), norms, history,
-                             as_np(predicted), as_np(predicted0), coords.names, report, info, conf)
+    return CalibrationResult(coords.params(params, theta), np.array(losses), np.array(norms), history, as_np(predicted),
+                             as_np(predicted0), coords.names, report, info, conf)

@@ -145,7 +145,7 @@ def sample_posterior(scene, params, data: Mapping, *, fit=("k",), noise: Mapping
     except ImportError:
         raise ImportError("sample_posterior needs blackjax: pip install 'otmjax[bayes]' (or pip install blackjax)") from None
     from . import leastsquares
-    from .calibrate import _check_data, _check_fit, interpolate_history, run_setup, series
+    from .calibrate import _check_data, _check_fit, _Coordinates, interpolate_history, run_setup, series
     from .stabilization import refuse_unused_tau0
     from .sweep import traced_run
 
@@ -169,8 +169,8 @@ def sample_posterior(scene, params, data: Mapping, *, fit=("k",), noise: Mapping
     for name, spec in dict(prior or {}).items():  # a uniform prior bounds its field (samples stay inside)
         if isinstance(spec, tuple | list) and len(spec) == 3 and spec[0] == "uniform" and name not in bounds:
             bounds[name] = (spec[1], spec[2])
+    prior = check_prior(prior, fit, _Coordinates.build(params, fit, log_space, bounds))  # before run_setup's dt
     kwargs, coords = run_setup(scene, params, fit, t_data, sim_kwargs, log_space, bounds)
-    prior = check_prior(prior, fit, coords)
     sigma = {n: float(noise[n]) for n in names}
     to_theta = _Unbounded(tuple(float(x) for x in np.asarray(coords.low)), tuple(float(x) for x in np.asarray(coords.high)))
 

@@ -70,17 +70,115 @@ def column():
     return SCENE, TRUE, data
 
 
-@pytest.mark.slow  # 40 s: two compilations (the solve, the Jacobian) of a 150-step run and its tangents
+@pytest.mark.slow  # 26 s: the data (16 s) and the fit (10 s) of a 150-step run and its tangent
 def test_levenberg_marquardt_recovers_k_from_ten_times_off_in_ten_steps(column):
+    from test_calibrate import DT
+
     scene, true, data = column
+    # at the data's dt (each iterate at its own would differ from it by discretization error, not round-off)
     result = calibrate(scene, true.replace(k=true.k / 10), data, fit=("k",), steps=10, method="levenberg-marquardt",
-                       bounds={"k": (1e-5, 3e-3)})
+                       bounds={"k": (1e-5, 3e-3)}, sim_kwargs={"dt": DT})
     # the issue's bar: 1 % in ≤ 10 iterations (measured: 0.14 % after 8, 1e-8 after 10; Adam needs 11 steps
     # to reach 1 % and 20 to stay there, tests/test_calibrate.py)
     assert float(result.params.k) == pytest.approx(float(true.k), rel=0.01)
     assert result.info["steps_run"] <= 10 and result.confidence is not None
     # noiseless data: the estimated noise, so the standard error, vanishes (round-off of the run)
     assert result.confidence.standard_errors["k"] < 1e-6 * float(true.k)
+
+
+def _diffusion_column():
+    """The calibration column at k = 1e-2 m/s, where the diffusion bound sets dt (0.72 ms at the truth,
+    0.095 ms at 10× the truth; the CFL bound is 1.26 ms), and its pw at the three probes."""
+    from test_calibrate import SCENE, T_END, TRUE
+
+    from otmjax.sweep import time_step, traced_run
+
+    jax.config.update("jax_enable_x64", True)
+    true = TRUE.replace(k=1e-2)
+    dt = time_step(SCENE, [true], {})
+    res = jax.jit(lambda k: traced_run(SCENE, true.replace(k=k), t_end=T_END, dt=dt))(true.k)
+    return SCENE, true, {name: (np.asarray(res.times), np.asarray(rec["pw"])) for name, rec in res.probes.items()}
+
+
+@pytest.mark.slow  # 27 s: the data, the fit (11 s) and the host's bound at each accepted iterate
+def test_levenberg_marquardt_runs_each_iterate_at_its_own_time_step():
+    """From 10× the true k (its bound 7.5× below the truth's): the start runs at its own bound, the iterates
+    at theirs (the same program, compiled once), so the fit costs what each iterate needs, not the start's
+    1,600 steps every time (before: every run at the start's dt, 47.6 s for the fit against 11.2 s now,
+    and -0.18 % off instead of -0.03 %: the data were made at the truth's dt)."""
+    from otmjax.calibrate import _steps_needed
+    from otmjax.sweep import time_step
+
+    scene, true, data = _diffusion_column()
+    start = true.replace(k=1e-1)
+    fit = calibrate(scene, start, data, fit=("k",), steps=10, method="levenberg-marquardt",
+                    bounds={"k": (1e-3, 1e-1)})
+    dts = fit.info["dt_history"]
+    assert len(dts) == len(fit.loss_history) == len(fit.param_history["k"]) >= 3  # every accepted iterate
+    bound = time_step(scene, [start], {})
+    assert 0.9 * bound < dts[0] <= bound  # whole chunks of √1,585 steps: at most 1 chunk in 40 below
+    assert dts[-1] > 5 * dts[0] and fit.info["compilations"] == 1
+    needed = _steps_needed(scene, true, {"t_end": fit.info["t_end"]}, 0.8)  # steps at 0.8 × a run's bound
+    for k, dt in zip(fit.param_history["k"], dts):  # no accepted run above its own bound
+        assert round(fit.info["t_end"] / dt) >= needed(true.replace(k=float(k)))
+    assert np.all(np.diff(fit.loss_history) < 0)  # accepted = lowered the loss
+    # the issue's bar: 1 % from 10× off in ≤ 10 iterations (measured: -0.025 % after 8)
+    assert float(fit.params.k) == pytest.approx(1e-2, rel=0.01) and fit.info["steps_run"] <= 10
+
+
+@pytest.mark.slow  # 35 s: two compilations
+def test_a_trial_point_asking_for_more_steps_than_compiled_is_taken_again_with_them():
+    """From 10× below the truth without an upper bound: the program holds the start's 156 steps (CFL-bound
+    dt, 0.96 ms), the truth needs 209 (0.72 ms). The trial point that asks for more is taken again, from
+    the same solver state, in a program compiled for it (before: every run at the start's dt, 25 % above
+    the truth's bound). No accepted run is above its own bound, and k is found as from above."""
+    from otmjax.calibrate import _steps_needed
+
+    scene, true, data = _diffusion_column()
+    fit = calibrate(scene, true.replace(k=1e-3), data, fit=("k",), steps=10, method="levenberg-marquardt")
+    assert fit.info["compilations"] >= 2
+    needed = _steps_needed(scene, true, {"t_end": fit.info["t_end"]}, 0.8)
+    for k, dt in zip(fit.param_history["k"], fit.info["dt_history"]):
+        assert round(fit.info["t_end"] / dt) >= needed(true.replace(k=float(k)))
+    assert float(fit.params.k) == pytest.approx(1e-2, rel=0.01) and fit.report is None  # measured -0.012 %
+
+
+def test_forward_and_reverse_jacobians_agree_with_central_differences():
+    """The least-squares Jacobian J (residuals × fields) by forward mode (one run carrying a tangent per
+    field) and by reverse mode (a backward pass per residual, checkpointed) against central differences of
+    the residuals (step 1e-4 in θ: truncation ~1e-8 relative, round-off ~1e-10), for two fields, k (log) and
+    the load (linear), on 4 data times of one probe at a fixed dt."""
+    from test_calibrate import DT, SCENE, TRUE
+
+    from otmjax import leastsquares
+    from otmjax.calibrate import run_setup
+    from otmjax.sweep import traced_run
+
+    jax.config.update("jax_enable_x64", True)
+    t = np.array([0.03, 0.06, 0.1, 0.15])
+    res = traced_run(SCENE, TRUE, t_end=0.15, dt=DT)
+    observed = {"z=1": jnp.asarray(np.interp(t, np.asarray(res.times), np.asarray(res.probes["z=1"]["pw"])) * 1.1)}
+    start = TRUE.replace(k=2e-3)
+    kwargs, coords = run_setup(SCENE, start, ("k", "load"), {"z=1": t}, {"dt": DT}, None, None)
+    sigma = {"z=1": 3.0}
+    theta = coords.project(coords.start)
+    jacobians = {}
+    for jac in ("fwd", "bwd"):
+        init, step, _, _ = leastsquares.programs(SCENE, start, coords, ("z=1",), {"z=1": t}, sigma, kwargs,
+                                                 "levenberg-marquardt", 1e-8, 1e-8, jac=jac)
+        _, state, _, _ = step(theta, init(theta, observed), observed)
+        jacobians[jac] = np.asarray(state.f_info.jac.as_matrix())
+
+    @jax.jit
+    def residuals(th):
+        run = traced_run(SCENE, coords.params(start, th), **kwargs)
+        return (jnp.interp(t, run.times, run.probes["z=1"]["pw"]) - observed["z=1"]) / 3.0
+
+    h = 1e-4
+    fd = np.column_stack([(residuals(theta + h * e) - residuals(theta - h * e)) / (2 * h) for e in np.eye(2)])
+    scale = np.max(np.abs(fd))
+    assert np.max(np.abs(jacobians["fwd"] - jacobians["bwd"])) < 1e-10 * scale
+    assert np.max(np.abs(jacobians["fwd"] - fd)) < 1e-6 * scale
 
 
 @pytest.mark.slow  # 120 s: 20 fits reusing one compiled solve and Jacobian
