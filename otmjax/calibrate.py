@@ -50,8 +50,9 @@ class CalibrationResult(eqx.Module):
     starting values; ``report``: why the loop stopped early (non-finite loss), else None; ``info``: dt,
     t_end, steps run, best step, wall time; ``confidence``: ``leastsquares.Confidence`` at the optimum
     (least-squares methods: covariance, standard errors, intervals, correlations, identifiability). With
-    a least-squares method the histories hold its accepted iterates: the start, then each step that
-    lowered the loss (the last one the optimum).
+    a least-squares method ``params`` is the solver's last accepted iterate and the histories hold the
+    accepted iterates: the start, then each step that lowered the loss (Levenberg–Marquardt: the last is
+    the lowest) or every step (Gauss–Newton, which accepts each one).
     """
 
     params: Params
@@ -85,7 +86,7 @@ class CalibrationResult(eqx.Module):
     def write_h5(self, path, *, start=None, overwrite: bool = False) -> None:
         """Write the fit to an HDF5 file (whole or not at all): attributes fit, method, report; /fitted and
         /start/<name>; /loss_history, /param_history/<name>, /dt_history (each iterate at its own dt: Adam's
-        iterates, least squares' start and optimum); /predicted/<series>; and with ``confidence``
+        iterates, least squares' accepted ones); /predicted/<series>; and with ``confidence``
         /confidence/{covariance, correlation, eigenvalues, eigenvectors} (θ coordinates, the fitted fields in
         the ``fit`` order), /confidence/standard_errors/<name>, /confidence/intervals/<name> (low, high),
         attributes level, dof, residual_variance, report."""
@@ -181,9 +182,9 @@ def calibrate(
             bound (``adjoint.Bounded``: a larger k or τ0 lowers the diffusion bound), compiled once for
             the steps the start and the upper bounds need (again, for more, only if an iterate without an
             upper bound needs more; ``info["dt_history"]``, ``info["compilations"]``); so do the
-            least-squares methods' (a trial point asking for more than compiled is rejected and the solve
-            continues in a program compiled for 1.5 × that; ``dt_history`` holds the start's and the
-            optimum's dt). Fitting a field the CFL
+            least-squares methods' (a trial point asking for more than compiled is evaluated again, from
+            the same solver state, in a program compiled for 1.5 × that, up to 4× what is compiled; a
+            wilder one is rejected; ``dt_history`` holds each accepted iterate's dt). Fitting a field the CFL
             bound depends on (E, nu, n0, rho_s, rho_w, Kw) needs an explicit ``dt``.
         tol: stop early once an optimizer step moves no coordinate by more than ``tol`` (a relative
             change of the value: coordinates are log values or values in units of the start); for the
@@ -207,6 +208,8 @@ def calibrate(
         ``CalibrationResult``.
     """
     fit = (fit,) if isinstance(fit, str) else tuple(fit)
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+        raise ValueError(f"steps = {steps!r} must be an integer ≥ 0 (optimizer steps after the start)")
     _check_fit(fit, scene)
     _stabilization.refuse_unused_tau0(fit, scene, sim_kwargs, "fit")
     observed, t_data = _check_data(scene, data)

@@ -15,7 +15,8 @@ state, where the confidence reads it at the optimum: no extra run.
 The host drives optimistix's solver one step (one evaluation) at a time, so it sees every iterate. Without
 a given dt each evaluation runs at its own bound (``adjoint.Bounded``, as Adam's), compiled for the steps the
 start and the upper bounds need; a step whose trial point asks for more (a start below the truth, no upper
-bound) is taken again, from the same solver state, in a program compiled for 1.5 × what it asked.
+bound) is taken again, from the same solver state, in a program compiled for 1.5 × what it asked, up to
+``GROWTH`` × what is compiled (a wilder trial point is rejected: LM's trust region shrinks).
 """
 
 from __future__ import annotations
@@ -120,6 +121,8 @@ def _key(*parts) -> str:
 
 _PROGRAMS: dict = {}  # compiled solve and Jacobian programs, by problem: repeated fits (noise studies) reuse them
 
+
+GROWTH = 4  # a trial point asking for more than 4× the steps compiled is rejected, not compiled for
 
 HUBER = 1.345  # the Huber threshold in noise standard deviations (95 % efficiency for Gaussian noise)
 
@@ -291,16 +294,23 @@ def fit(scene, params, coords, observed, t_data, kwargs, *, weights, noise, meth
         done = bool(done) or not bool(result == optx.RESULTS.successful)  # (waits for the step)
         if per_iterate and asked:  # its trial point asked for more steps than held: again, with them
             steps_needed = steps_needed or _steps_needed(scene, params, kwargs, factor)
+            trial = coords.describe(coords.project(jnp.asarray(asked[-1])))
             need = steps_needed(coords.params(params, coords.project(jnp.asarray(asked[-1]))))
-            init, step, held, asked = compiled(math.ceil(1.5 * max(need, held)))  # grows, whatever the host says
-            caps.append(held)
-            done = False
-            continue
+            if need <= GROWTH * held:
+                init, step, held, asked = compiled(math.ceil(1.5 * max(need, held)))  # grows, whatever the host says
+                caps.append(held)
+                done = False
+                continue
+            if method == "gauss-newton":  # it takes every step: a NaN one too
+                raise ValueError(f"gauss-newton's trial point {trial} asks for {need} steps, more than {GROWTH}× the "
+                                 f"{held} compiled: give the field an upper bound (bounds=) or use "
+                                 "method='levenberg-marquardt', whose trust region rejects such a step")
+            # a wild trial point (its run > GROWTH × held steps): not compiled for; its NaN residuals are rejected
         evaluations += 1
         accepted = evaluations == 1 or bool(new_state.num_accepted_steps > state.num_accepted_steps)
         theta, state = new_theta, new_state
-        if accepted:  # the history holds the accepted iterates: the start, then each improvement
-            thetas.append(np.asarray(theta))
+        if accepted:  # the history holds the accepted iterates: the start, then each improvement (LM)
+            thetas.append(np.asarray(coords.project(theta)))  # the solver's θ may lie past a bound: its run's
             r, J = state.f_info.residual, state.f_info.jac.as_matrix()
             losses.append(float(jnp.sum(r**2)))  # Σ r²: probe_loss without given noise
             norms.append(2.0 * float(jnp.linalg.norm(J.T @ r)))
@@ -309,6 +319,7 @@ def fit(scene, params, coords, observed, t_data, kwargs, *, weights, noise, meth
             if evaluations == 1:
                 predicted0 = state.aux[0]
     ok = done and bool(result == optx.RESULTS.successful)
+    theta = coords.project(theta)  # what the runs used (the residuals read the projected θ)
     r, J = state.f_info.residual, state.f_info.jac.as_matrix()
     predicted, status = state.aux[0], state.aux[1]
     wall = time.perf_counter() - start

@@ -221,6 +221,22 @@ def test_a_bad_method_or_noise_is_refused():
         calibrate(scene, true, data, fit=("k",), method="gauss-newton", noise={"z=1": 1.0})
     with pytest.raises(ValueError, match="must be a standard deviation > 0"):
         calibrate(scene, true, data, fit=("k",), method="gauss-newton", noise=dict.fromkeys(data, -1.0))
+    with pytest.raises(ValueError, match="steps = -1 must be an integer"):
+        calibrate(scene, true, data, fit=("k",), method="levenberg-marquardt", steps=-1)
+
+
+@pytest.mark.slow  # 15 s
+def test_an_optimum_past_a_bound_is_reported_at_the_bound(column):
+    """The truth (k = 1e-3) above the upper bound 5e-4: the solver's θ may step past it (the runs read the
+    projected θ, so the loss there is the bound's), but what is reported is what was run: k at the bound,
+    every accepted iterate inside (found in review: the host-driven loop reported the raw θ, k = 5.08e-4)."""
+    from test_calibrate import DT
+
+    scene, true, data = column
+    fit = calibrate(scene, true.replace(k=1e-4), data, fit=("k",), steps=10, method="levenberg-marquardt",
+                    bounds={"k": (1e-5, 5e-4)}, sim_kwargs={"dt": DT})
+    assert float(fit.params.k) == pytest.approx(5e-4, rel=1e-12)
+    assert np.all(fit.param_history["k"] <= 5e-4 * (1 + 1e-12))
 
 
 @pytest.mark.slow  # 50 s: the CLI's fit from a CSV with the least-squares report
