@@ -6,6 +6,12 @@
 - **column at the probes** (``column_probes``): the same errors at the centre line's node depths, where
   probes read the field (the equal-order mode is zero at the points, not there).
 - **column at 7.5 s** (``column75``): the unstabilized field (what ``auto`` runs) at h and h/2 against Terzaghi.
+- **strip footing at the probes** (``footing``, §5.2 at 0.1 s): each strategy's field at h (and the
+  unstabilized h/2, and the h/4 runs themselves), read as a probe reads it (the run's LME field) at the h
+  run's points, at the probes A and B, along the edge line (every 0.05 m of depth: the plotted profile)
+  and at 2,000 random positions, against two references: the unstabilized and the adaptive h/4 runs
+  (12,800 points) read at their own points (where the equal-order mode is zero) and carried to each
+  position from the 4 nearest.
 - **Terzaghi D.1** (``terzaghi``): relative L2 of the field against the analytic solution.
 - **wave** (``wave``): a wave-dominated column with a drained, harmonically loaded top against its h/4.
 - **vertical cut** (§5.3, 12 × 12 cells, 2 × 2 points per cell, Δt = 1 ms, to 10 s): field roughness
@@ -106,6 +112,52 @@ def column_probes():
         rows.append(row)
         print(row, flush=True)
     return rows
+
+
+FOOTING_STRATEGIES = ("none", "adaptive", "local", "projection")
+
+
+def footing(t=0.1):
+    import otmjax
+    from otmjax import scenes
+    from otmjax.stabilization import NONE
+    from otmjax.step import build_model, field_weights
+
+    def run(level, strategy):
+        scene, params = scenes.get("strip-footing", spacing=0.25 / 2**level, snapshot_times=(t,), t_end=t)
+        res = otmjax.simulate(scene, params, t_end=t, stabilization=strategy, chunk=2000)
+        snap = res.snapshots[-1]
+        return scene, params, np.asarray(snap["nodes_pw_coefficients"]), np.asarray(snap["points_pw"])
+
+    def read(scene, params, coef, positions):  # the run's LME field at positions (initial configuration)
+        N, nbr = field_weights(scene, params, build_model(scene, params, NONE).grid, positions)
+        return (np.asarray(N) * coef[np.asarray(nbr)]).sum(1)
+
+    coarse, _ = scenes.get("strip-footing")
+    depth = np.arange(0.05, 9.951, 0.05)
+    sets = {"points": np.asarray(coarse.points), "probes": np.array([(1.0, 9.0), (1.0, 5.0)]),
+            "edge line": np.column_stack([np.full(depth.size, 1.0), 10.0 - depth]),
+            "random": np.random.default_rng(0).uniform((0.0, 0.0), (5.0, 10.0), size=(2000, 2))}
+    fields, refs = {}, {}
+    for level, strategy in [(2, "none"), (2, "adaptive"), (1, "none")] + [(0, s) for s in FOOTING_STRATEGIES]:
+        clock = stopwatch()
+        sc, p, coef, at_points = run(level, strategy)
+        fields[(level, strategy)] = {k: read(sc, p, coef, x) for k, x in sets.items()}
+        if level == 2:  # a reference: the refined run's field at its own points (where its mode is zero),
+            # carried to the positions from the 4 nearest (inverse squared distance; h/4 = 0.0625 m)
+            refs[strategy] = {k: _sample(np.asarray(sc.points), at_points, x) for k, x in sets.items()}
+        print(f"{strategy} at h/{2**level}: {clock():.0f} s", flush=True)
+    rows = []
+    for (level, strategy), field in fields.items():
+        row = {"strategy": strategy, "spacing": f"h/{2**level}", "unit": "MPa",
+               "probes_MPa": (field["probes"] / 1e6).tolist()}
+        for ref_name, ref in refs.items():
+            for k in sets:
+                e = (field[k] - ref[k]) / 1e6
+                row[f"{k} vs {ref_name} h/4"] = {"max": float(np.abs(e).max()), "rms": float(np.sqrt(np.mean(e**2)))}
+        rows.append(row)
+        print(row, flush=True)
+    return {"rows": rows, "t": t, "reference_probes_MPa": {n: (r["probes"] / 1e6).tolist() for n, r in refs.items()}}
 
 
 def column75():
@@ -287,7 +339,7 @@ def _modes_figure(shapes):
     plt.close(fig)
 
 
-PARTS = ("column", "column_probes", "column75", "terzaghi", "wave", "cut", "modes")
+PARTS = ("column", "column_probes", "footing", "column75", "terzaghi", "wave", "cut", "modes")
 
 
 def main(argv=None):
