@@ -119,7 +119,7 @@ def _key(*parts) -> str:
     return digest.hexdigest()
 
 
-_PROGRAMS: dict = {}  # compiled solve and Jacobian programs, by problem: repeated fits (noise studies) reuse them
+_PROGRAMS: dict = {}  # compiled init and step programs, by problem: repeated fits (noise studies) reuse them
 
 
 GROWTH = 4  # a trial point asking for more than 4× the steps compiled is rejected, not compiled for
@@ -142,8 +142,9 @@ def _zero_tangent(x):
 def streamed_jacobian(residuals):
     """``residuals(θ, args) -> (r, aux)`` with its JVP taken as J(θ)·dθ, J (n, p) from one run carrying p
     forward-mode tangents (``vmap`` of ``jvp``: the primal run shared, memory independent of its length).
-    ``jax.linearize`` of the result (what optimistix's ``jac="fwd"`` does) keeps J only; of the bare run it
-    keeps every step's intermediates. ``aux`` is not differentiated (zero tangents)."""
+    ``jax.jacrev`` or ``jax.linearize`` of the result (optimistix's ``jac="bwd"`` / ``"fwd"``) then costs that
+    one run and keeps J only (of the bare run, linearize keeps every step's intermediates and jacrev pays a
+    backward pass per residual). ``aux`` is not differentiated (zero tangents)."""
 
     @jax.custom_jvp
     def wrapped(theta, args):

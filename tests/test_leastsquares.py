@@ -143,6 +143,7 @@ def test_a_trial_point_asking_for_more_steps_than_compiled_is_taken_again_with_t
     assert float(fit.params.k) == pytest.approx(1e-2, rel=0.01) and fit.report is None  # measured -0.012 %
 
 
+@pytest.mark.slow  # 58 s cold (16 s warm): two programs (forward, reverse) and the differences' run
 def test_forward_and_reverse_jacobians_agree_with_central_differences():
     """The least-squares Jacobian J (residuals × fields) by forward mode (one run carrying a tangent per
     field) and by reverse mode (a backward pass per residual, checkpointed) against central differences of
