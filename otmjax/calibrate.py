@@ -221,14 +221,14 @@ def calibrate(
     per_iterate = "dt" not in (sim_kwargs or {})  # then each iterate's run takes its own dt
     factor = (sim_kwargs or {}).get("dt_factor", _SIMULATE_DEFAULTS["dt_factor"])
     kwargs, coords = run_setup(scene, params, fit, t_data, sim_kwargs, log_space, bounds)
+    if gradient not in ("auto", "forward", "reverse"):
+        raise ValueError(f"gradient = {gradient!r}: use 'auto', 'forward' or 'reverse'")
     if method != "adam":
         return leastsquares.fit(scene, params, coords, observed, t_data, kwargs, weights=weights, noise=noise,
                                 method=method, steps=steps, tol=tol, level=level, robust=robust, gradient=gradient,
                                 per_iterate=per_iterate, factor=factor)
     loss = loss or (lambda predicted, observed: probe_loss(predicted, observed, weights))
     optimizer = optimizer or default_optimizer()
-    if gradient not in ("auto", "forward", "reverse"):
-        raise ValueError(f"gradient = {gradient!r}: use 'auto', 'forward' or 'reverse'")
     forward = gradient == "forward" or (gradient == "auto" and len(fit) <= FORWARD_FIELDS)
 
     def compile_iterate(max_steps):

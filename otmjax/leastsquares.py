@@ -261,8 +261,6 @@ def fit(scene, params, coords, observed, t_data, kwargs, *, weights, noise, meth
     names = tuple(observed)
     noise = dict(noise or {})
     check(method, noise, names, robust)
-    if gradient not in ("auto", "forward", "reverse"):
-        raise ValueError(f"gradient = {gradient!r}: use 'auto', 'forward' or 'reverse'")
     # forward mode costs a tangent per field, reverse mode a backward pass per residual: forward unless the
     # fields outnumber the residuals (per-point fields against a few curves)
     n_residuals = sum(int(np.asarray(observed[n]).size) for n in names)
@@ -295,15 +293,15 @@ def fit(scene, params, coords, observed, t_data, kwargs, *, weights, noise, meth
         done = bool(done) or not bool(result == optx.RESULTS.successful)  # (waits for the step)
         if per_iterate and asked:  # its trial point asked for more steps than held: again, with them
             steps_needed = steps_needed or _steps_needed(scene, params, kwargs, factor)
-            trial = coords.describe(coords.project(jnp.asarray(asked[-1])))
-            need = steps_needed(coords.params(params, coords.project(jnp.asarray(asked[-1]))))
+            trial = coords.project(jnp.asarray(asked[-1]))
+            need = steps_needed(coords.params(params, trial))
             if need <= GROWTH * held:
                 init, step, held, asked = compiled(math.ceil(1.5 * max(need, held)))  # grows, whatever the host says
                 caps.append(held)
                 done = False
                 continue
             if method == "gauss-newton":  # it takes every step: a NaN one too
-                raise ValueError(f"gauss-newton's trial point {trial} asks for {need} steps, more than {GROWTH}× the "
+                raise ValueError(f"gauss-newton's trial point {coords.describe(trial)} asks for {need} steps, more than {GROWTH}× the "
                                  f"{held} compiled: give the field an upper bound (bounds=) or use "
                                  "method='levenberg-marquardt', whose trust region rejects such a step")
             # a wild trial point (its run > GROWTH × held steps): not compiled for; its NaN residuals are rejected
