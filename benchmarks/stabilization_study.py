@@ -120,8 +120,6 @@ FOOTING_STRATEGIES = ("none", "adaptive", "local", "projection")
 def footing(t=0.1):
     import otmjax
     from otmjax import scenes
-    from otmjax.stabilization import NONE
-    from otmjax.step import build_model, field_weights
 
     def run(level, strategy):
         scene, params = scenes.get("strip-footing", spacing=0.25 / 2**level, snapshot_times=(t,), t_end=t)
@@ -130,8 +128,7 @@ def footing(t=0.1):
         return scene, params, np.asarray(snap["nodes_pw_coefficients"]), np.asarray(snap["points_pw"])
 
     def read(scene, params, coef, positions):  # the run's LME field at positions (initial configuration)
-        N, nbr = field_weights(scene, params, build_model(scene, params, NONE).grid, positions)
-        return (np.asarray(N) * coef[np.asarray(nbr)]).sum(1)
+        return _read(scene, params, {0: coef}, positions)[0]
 
     coarse, _ = scenes.get("strip-footing")
     depth = np.arange(0.05, 9.951, 0.05)
