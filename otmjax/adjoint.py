@@ -230,35 +230,45 @@ def critical_bound(model, params) -> float:
                          "(E, nu, n0, rho_s, rho_w, Kw) must not be traced; pass a fixed dt to fit them") from None
 
 
-def bounded_blocks(model, params, state, t_span, block, capacity, dt_factor, dt_crit):
-    """(chunks to run, chunks the bound asks for, dt) of a ``Bounded`` run over ``t_span`` seconds: dt_factor ×
+def bounded_steps(model, params, state, t_span, capacity, dt_factor, dt_crit):
+    """(steps to run, steps the bound asks for, dt) of a ``Bounded`` run over ``t_span`` seconds: dt_factor ×
     the smaller of the CFL bound ``dt_crit`` and the diffusion bound at these params (traced), the step count
-    rounded up to whole chunks of ``block`` steps and capped at ``capacity`` chunks. JAX scalars; not
+    as ``simulate`` rounds it (dt = t_span / steps) and capped at ``capacity`` steps. JAX scalars; not
     differentiated (a step count)."""
     from .timestep import diffusion_eigenvalue
 
     lam = diffusion_eigenvalue(model, params, state)
     bound = dt_factor * jnp.minimum(dt_crit, jnp.where(lam > 0, 2.0 / jnp.where(lam > 0, lam, 1.0), jnp.inf))
-    needed = jnp.ceil(t_span / (block * bound) - 1e-9).astype(jnp.int32)
-    blocks = jnp.clip(needed, 1, capacity)
-    return blocks, needed, jnp.asarray(t_span / (blocks * block), state.t.dtype)
+    needed = jnp.ceil(t_span / bound - 1e-9).astype(jnp.int32)
+    steps = jnp.clip(needed, 1, capacity)
+    return steps, needed, jnp.asarray(t_span / steps, state.t.dtype)
 
 
 def _bounded_run(integrator, model, params, state, dt_cap, n, block, dt_factor, dt_crit, save=None):
     """The ``Bounded`` run: ``n`` steps' worth of chunks of ``block`` steps in one scan; the first chunks, as
-    many as this call's bound asks for, run (checkpointed), the others are skipped (``lax.cond``): their
-    records repeat the last one with the clock going on past the end, so interpolating in time reads the
-    run."""
+    many as this call's steps fill, run (checkpointed; the last one's steps past the run's end leave the
+    state as it is), the others are skipped (``lax.cond``): their records repeat the last one with the
+    clock going on past the end, so interpolating in time reads the run."""
     capacity = -(-n // block)
-    blocks, _, dt = bounded_blocks(model, params, state, n * dt_cap, block, capacity, dt_factor, dt_crit)
+    steps, _, dt = bounded_steps(model, params, state, n * dt_cap, n, dt_factor, dt_crit)
+    blocks = -(-steps // block)
+
+    def chunk(p, s0):
+        def body(s, k):  # a step past the run's end keeps the state: the run takes ``steps`` steps, not blocks
+            new = _one_step(integrator, model, p, s, s0, dt)
+            new = jax.tree_util.tree_map(lambda a, b: jnp.where(s.step - state.step < steps, a, b), new, s)
+            rec = record(model, p, new, save)
+            return new, (s0.t + (k + 1).astype(s0.t.dtype) * dt, *rec[1:])  # the step's clock, as _clock's
+
+        return _checked(model, p, jax.lax.scan(jax.checkpoint(body, prevent_cse=False), s0, jnp.arange(block)))
 
     def run(s, i):
-        return _checkpointed_chunk(integrator, model, params, s, dt, block, save)
+        return jax.checkpoint(chunk)(params, s)
 
     def hold(s, i):
         rec = record(model, params, s, save)
         rec = jax.tree_util.tree_map(lambda r: jnp.broadcast_to(r, (block,) + jnp.shape(r)), rec)
-        times = s.t + dt * ((i - blocks) * block + jnp.arange(1, block + 1, dtype=s.t.dtype))
+        times = s.t + dt * (i * block - steps + jnp.arange(1, block + 1, dtype=s.t.dtype))
         return s, (times, *rec[1:])
 
     s, rec = jax.lax.scan(lambda s, i: jax.lax.cond(i < blocks, run, hold, s, i), state, jnp.arange(capacity))
@@ -272,10 +282,11 @@ class Bounded(AbstractAdjoint):
     """dt chosen in the graph at each run's parameters, without recompiling: for fits whose iterates move
     the diffusion bound (k, τ0; ``calibrate`` uses it when no dt is given). The run is compiled for
     ``max_steps`` (pass ``dt = t_span / max_steps`` to ``simulate``: the smallest dt it may take) as chunks
-    of ``block`` steps; each run takes dt_factor × its own bound, its step count rounded up to whole chunks,
-    and skips the chunks it does not need, so a run needing a tenth of the steps costs about a tenth.
-    Reverse mode as ``Checkpointed(block)``. Traced runs only; ``final.step`` is the steps it took, and
-    ``bounded_blocks`` says how many chunks the bound asked for (more than the capacity: dt above the bound).
+    of ``block`` steps; each run takes dt_factor × its own bound, its step count rounded as ``simulate``
+    rounds it (so its dt is simulate's), and skips the chunks it does not need, so a run needing a tenth of
+    the steps costs about a tenth. Reverse mode as ``Checkpointed(block)``. Traced runs only; ``final.step``
+    is the steps it took, and ``bounded_steps`` says how many the bound asked for (more than the capacity:
+    dt above the bound).
     """
 
     block: int | None = eqx.field(static=True, default=None)

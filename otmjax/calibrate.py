@@ -20,7 +20,7 @@ import optax
 
 from . import leastsquares
 from . import stabilization as _stabilization
-from .adjoint import Bounded, bounded_blocks
+from .adjoint import Bounded, bounded_steps
 from .checks import check_name
 from .params import _RANGES, Params, field_names
 from .params import _check_name as check_parameter_name
@@ -233,8 +233,8 @@ def calibrate(
 
     def compile_iterate(max_steps):
         """One compiled program: loss, gradient, optimizer step, projection. With ``max_steps`` (dt not
-        given) each iterate's run takes dt from its own bound (``adjoint.Bounded``), in chunks of ~√max_steps
-        steps, up to ``max_steps`` steps: an iterate needing a tenth of the steps costs about a tenth."""
+        given) each iterate's run takes dt from its own bound (``adjoint.Bounded``: simulate's dt), in chunks of
+        ~√max_steps steps, up to ``max_steps`` steps: an iterate needing a tenth of the steps costs about a tenth."""
         run_kwargs = dict(kwargs)
         if max_steps:
             run_kwargs.update(dt=kwargs["t_end"] / max_steps, adjoint=Bounded(block=math.isqrt(max_steps) or 1,
@@ -358,15 +358,14 @@ def _descend(compile_iterate, coords, optimizer, steps, tol, kwargs, scene, para
 
 
 def _steps_needed(scene, params, kwargs, factor):
-    """``params -> steps`` a run at dt_factor × its bound needs (``adjoint.Bounded``'s choice, in chunks of one
-    step, on the host): the model and first state built once (only k and τ0 move the bound here)."""
+    """``params -> steps`` a run at dt_factor × its bound needs (``adjoint.Bounded``'s choice, on the host): the model and first state built once (only k and τ0 move the bound here)."""
     from .step import build_model, initial_state
 
     model = build_model(scene, params, run_stabilization(scene, kwargs))
     state, dt_crit = initial_state(model, params), critical_time_step(scene, params)
 
     def steps(p):
-        return int(bounded_blocks(model, p, state, kwargs["t_end"], 1, 2**30, factor, dt_crit)[1])
+        return int(bounded_steps(model, p, state, kwargs["t_end"], 2**30, factor, dt_crit)[1])
 
     return steps
 

@@ -29,10 +29,10 @@ def main(argv):
     # a multi-start fit of k from data of the run at k = 3e-6: one start on each process
     true = simulate(scene, params.replace(k=3e-6), t_end=0.02)
     data = {name: (np.asarray(true.times), np.asarray(rec["pw"])) for name, rec in true.probes.items()}
-    # at the data's dt: k is weakly informed by 0.02 s of data, so each iterate at its own dt (Bounded's whole
-    # chunks: 0.417 ms against simulate's 0.426) fits k = 1.08e-6 instead of 3e-6 (session 15)
+    # each iterate at its own dt: at k = 3e-6 simulate's (the data's). k is so weakly informed by 0.02 s of data
+    # that a dt 2 % off (Bounded's steps rounded to whole chunks, before) fitted k = 1.08e-6 instead of 3e-6
     multi = multistart(scene, params, data, [{"k": 1e-6}, {"k": 1e-5}], fit=("k",), method="levenberg-marquardt",
-                       steps=20, noise={name: 0.01 for name in data}, sim_kwargs={"dt": float(true.info["dt"])})
+                       steps=20, noise={name: 0.01 for name in data})
     if pid == 0:
         np.savez(out, times=np.asarray(res.times), devices=res.info["devices"], processes=res.info["processes"],
                  fitted=multi["fitted"], loss=multi["loss"], best=multi["best"], local=sorted(multi["local"]),

@@ -1,5 +1,7 @@
 """``adjoint``: the policies' names and errors, and ``make_step`` for loops of one's own."""
 
+import math
+
 import jax
 import numpy as np
 import pytest
@@ -55,9 +57,9 @@ def test_bounded_takes_each_runs_own_dt_in_one_program():
         res = run(k)
         steps = int(res.final.step)
         bound = time_step(scene, [params.replace(k=k)], {})  # 0.8 × the smaller bound, on the host
-        # dt = t_end / steps is the bound rounded down to whole chunks of 20 steps (the power iteration is
-        # the host's, so equal to round-off)
-        assert t_end / steps <= bound * (1 + 1e-9) and bound < t_end / (steps - 20), (k, steps, bound)
+        # simulate's step count at that bound: the same dt, not one rounded down to whole chunks of 20 steps
+        # (the power iteration is the host's, so equal to round-off)
+        assert steps == math.ceil(t_end / bound - 1e-9) and steps % 20, (k, steps, bound)
         assert abs(float(res.final.t) - t_end) < 1e-12
         fixed = traced_run(scene, params.replace(k=k), t_end=t_end, dt=t_end / steps)
         for name, rec in fixed.probes.items():  # the same run as one at that dt (measured ≤ 2.3e-11 Pa apart)
