@@ -50,12 +50,19 @@ Each strategy changes two coefficients of the discrete mass balance, with α = �
   the unstabilized field is rough (14.5 kPa mean deviation at 5 s, against 0.47 with ``local``) and does
   not converge. Limit: the rule reads the law, not the field; an *elastic* cut was measured as rough
   (1.9 % of its peak), and ``auto`` would run it unstabilized: a local indicator that tells the cut's
-  roughness from the column's physical early waves was not found (README, "Judged in the field"). Why it
-  is not the default: unstabilized, the equal-order mode that the field does not show *at the points*
-  shows between them, where probes read it. On the column at the node depths (the probes') against h/4,
-  none is 0.319 / 2.02 Pa max at 0.05 / 0.5 s against adaptive's 0.218 / 0.908; the strip footing's probe peak from a triangle mesh differs
-  from the box layout's by 6.6 % (meshio mesh) and 115 % (the gmsh example's) unstabilized, within 2 %
-  with ``adaptive`` (tests/test_conditions.py, tests/test_scenefile.py).
+  roughness from the column's physical early waves was not found (README, "Judged in the field"). The
+  case against it as the default was that unstabilized the equal-order mode, zero at the points, shows
+  between them, where probes read it through the LME coefficients (the column at the node depths against
+  h/4: 0.31 / 2.0 Pa max at 0.05 / 0.5 s, adaptive 0.20 / 0.91). Probes and profiles now read pw from the
+  points (``step.point_field_weights``), where the mode is zero: 0.041 / 0.39 Pa unstabilized, and the strip
+  footing's probe A 2.276 MPa against h/4's 2.257 (through the coefficients 1.067; adaptive 2.300).
+- ``local-linear`` (ours, for comparison): ``local`` with the gradient projected on linear fields per
+  support (``linear_local_flux``) instead of constants: zero on any quadratic pw, at boundaries too, so a
+  drained boundary layer of thickness ~h is pushed 10× less; still dissipative for any weights and still
+  damping the row-by-row mode (0.27 of the operator's norm against 0.73). On the paper's column against h/4
+  at the points it lies between: max 0.106 / 1.52 Pa at 0.05 / 0.5 s (none 0.075 / 1.28, local 0.161 /
+  2.20); it does not make the stabilized field as accurate as the unstabilized one. 20 node sums and
+  interpolations a step against local's 7.
 """
 
 from __future__ import annotations
@@ -83,6 +90,8 @@ class Stabilization(eqx.Module):
     local: bool = eqx.field(static=True, default=False)
     # (local form) α only at the points of plastic laws' regions (``plastic_mask``)
     plastic_only: bool = eqx.field(static=True, default=False)
+    # (local form) the gradient projected on linear fields per support, not on constants (``linear_local_flux``)
+    linear: bool = eqx.field(static=True, default=False)
 
     @property
     def uses_alpha(self) -> bool:
@@ -90,7 +99,8 @@ class Stabilization(eqx.Module):
 
     def fully_on(self) -> Stabilization:
         """The same terms with W = 1: the linear operator whose stability bounds the adaptive ones."""
-        return Stabilization(self.name, self.lap_sign, self.acc_sign, self.projection, local=self.local)
+        return Stabilization(self.name, self.lap_sign, self.acc_sign, self.projection, local=self.local,
+                             linear=self.linear)
 
     def extra_divergences(self, model, s, pw, a_pw) -> tuple:
         """Nodal vector fields whose divergence at the points the strategy's source needs (the projection's
@@ -107,6 +117,8 @@ class Stabilization(eqx.Module):
             if self.plastic_only:
                 alpha = alpha * jnp.asarray(plastic_mask(model.scene), alpha.dtype)
             weights = region_weights(model, s, v, pw, self.sensor_q0) if self.sensor_q0 else 1.0
+            if self.linear:
+                return c_acc, flux + linear_local_flux(model.stencil(s), s.volume, alpha, grad_pw, s.xp, weights), density
             return c_acc, flux + local_flux(model.stencil(s), s.volume, alpha, grad_pw, weights), density
         if self.sensor_q0:
             alpha = alpha * dynamic_weight(s.mass, v, s.storage, pw, self.sensor_q0)
@@ -142,7 +154,10 @@ LOCAL = Stabilization("local", 0, 0, False, sensor_q0=0.01, local=True)
 # region-mean εᵖ of 1e-4 left 0.76 kPa at 0.25 s, against 0.60 from the start (measured, 12 x 12 cells).
 PLASTIC = Stabilization("plastic", 0, 0, False, sensor_q0=0.01, local=True, plastic_only=True)
 
-STABILIZATIONS = {s.name: s for s in (NONE, DME, STABLE_PAIRING, PROJECTION, ADAPTIVE, LOCAL, PLASTIC)}
+# the local one projecting the gradient on linear fields per support: zero on quadratic pw, boundaries included
+LOCAL_LINEAR = Stabilization("local-linear", 0, 0, False, sensor_q0=0.01, local=True, linear=True)
+
+STABILIZATIONS = {s.name: s for s in (NONE, DME, STABLE_PAIRING, PROJECTION, ADAPTIVE, LOCAL, PLASTIC, LOCAL_LINEAR)}
 AUTO = "auto"
 DEFAULT = "adaptive"  # simulate's, make_step's and the CLI's
 
@@ -239,6 +254,45 @@ def local_flux(stencil, volume, alpha, grad_pw, weights=1.0):
     mean_grad = jnp.stack(m_grad, axis=-1) / m[:, None]
     back = stencil.interpolate(jnp.concatenate([omega[:, None], omega[:, None] * mean_grad], axis=1))
     return back[:, 1:] - back[:, :1] * grad_pw
+
+
+def linear_local_flux(stencil, volume, alpha, grad_pw, xp, weights=1.0):
+    """``local_flux`` with ḡ_c the pw gradient's *linear* fit over node c's support instead of its mean:
+    q_P = -Σ_c ω_c N_c(P) (∇pw_P - ḡ_c - B_c (x_P - x̄_c)), with (ḡ_c, B_c) the least-squares fit of ∇pw
+    over the support weighted by V N_c (x̄_c its centroid). (I - Π_c) is still a projector, orthogonal in
+    that weighting, so E = Σ_c ω_c Σ_P V N_c |∇pw_P - Π_c ∇pw|² ≥ 0 and the flux, its derivative, dissipates
+    for any ω_c ≥ 0, as the mean's. It vanishes for any pw whose gradient is linear over each support: a
+    quadratic pw everywhere, on truncated supports at a boundary too (where the mean's x̄_c leaves the point
+    and a steep drained boundary layer is damped as a mode: issue 18). Coordinates are taken from the
+    points' mean, so the second moments do not cancel against the position (float32)."""
+    d = grad_pw.shape[-1]
+    x = xp - jnp.mean(xp, axis=0)
+    pairs = [(i, j) for i in range(d) for j in range(i, d)]
+    point_values = ((volume, volume * alpha) + tuple(volume * x[:, i] for i in range(d))
+                    + tuple(volume * x[:, i] * x[:, j] for i, j in pairs)
+                    + tuple(volume * grad_pw[:, i] for i in range(d))
+                    + tuple(volume * grad_pw[:, i] * x[:, j] for i in range(d) for j in range(d)))
+    sums = stencil.node_sums(values=point_values)
+    m, m_alpha = sums[0], sums[1]
+    safe = jnp.where(m > 0, m, 1.0)
+    mean_x = jnp.stack(sums[2:2 + d], axis=-1) / safe[:, None]  # (Nn, d)
+    second = {ij: v / safe for ij, v in zip(pairs, sums[2 + d:2 + d + len(pairs)])}
+    cov = jnp.stack([jnp.stack([second[(min(i, j), max(i, j))] - mean_x[:, i] * mean_x[:, j] for j in range(d)], -1)
+                     for i in range(d)], -2)  # (Nn, d, d) the support's spread
+    rest = sums[2 + d + len(pairs):]
+    mean_grad = jnp.stack(rest[:d], axis=-1) / safe[:, None]
+    grad_x = jnp.stack([jnp.stack(rest[d + d * i: d + d * (i + 1)], -1) for i in range(d)], -2) / safe[:, None, None]
+    cov_gx = grad_x - mean_grad[:, :, None] * mean_x[:, None, :]  # (Nn, d, d): Σ V N (g - ḡ)(x - x̄)ᵀ / m
+    eye = jnp.eye(d, dtype=cov.dtype)
+    ridge = 1e-12 * jnp.trace(cov, axis1=-2, axis2=-1)[:, None, None] * eye + jnp.finfo(cov.dtype).tiny * eye
+    slope = jnp.linalg.solve(cov + ridge, jnp.swapaxes(cov_gx, -1, -2))  # solves C Bᵀ = cov_gxᵀ
+    slope = jnp.swapaxes(slope, -1, -2)  # B (Nn, d, d): ∇pw ≈ ḡ + B (x - x̄)
+    omega = weights * m_alpha / safe
+    offset = mean_grad - jnp.einsum("nij,nj->ni", slope, mean_x)
+    nodal = jnp.concatenate([omega[:, None], omega[:, None] * offset, (omega[:, None, None] * slope).reshape(-1, d * d)], 1)
+    back = stencil.interpolate(nodal)
+    w, w_offset, w_slope = back[:, 0], back[:, 1:1 + d], back[:, 1 + d:].reshape(-1, d, d)
+    return w_offset + jnp.einsum("pij,pj->pi", w_slope, x) - w[:, None] * grad_pw
 
 
 def dme_alpha(params, s, h):

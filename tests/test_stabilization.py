@@ -11,7 +11,7 @@ import otmjax
 from otmjax import scenes
 from otmjax.regions import Labels
 from otmjax.stability import simulate_time_step, spectral_radius
-from otmjax.stabilization import NONE, dynamic_weight, local_flux, region_weights
+from otmjax.stabilization import NONE, dynamic_weight, linear_local_flux, local_flux, region_weights
 from otmjax.step import build_model, initial_state
 
 PARAMS = otmjax.Params()
@@ -28,10 +28,13 @@ def built():
     return model, s0, model.stencil(s0)
 
 
-def _operator(stencil, volume, alpha, weights):
-    """The matrix of pw ↦ Σ_P V ∇N_a · q_P(pw) (the flux's part of S ṗ) for fixed weights."""
+def _operator(stencil, volume, alpha, weights, xp=None):
+    """The matrix of pw ↦ Σ_P V ∇N_a · q_P(pw) (the flux's part of S ṗ) for fixed weights; with the points'
+    positions ``xp``, of the linear projection's flux."""
     def apply(pw):
-        q = local_flux(stencil, volume, alpha, stencil.gradient(pw), weights)
+        grad = stencil.gradient(pw)
+        q = (local_flux(stencil, volume, alpha, grad, weights) if xp is None
+             else linear_local_flux(stencil, volume, alpha, grad, xp, weights))
         return stencil.weak_form(jnp.zeros_like(volume), volume[:, None] * q)
     return np.asarray(jax.jacfwd(apply)(jnp.zeros(stencil.n_nodes)))
 
@@ -65,6 +68,41 @@ def test_local_projection_leaves_a_uniform_gradient_alone(built):
     grad = jnp.tile(jnp.asarray([[3.0, -2.0]]), (scene.n_points, 1))
     q = local_flux(st, s0.volume, jnp.full(scene.n_points, 2.0), grad, jnp.linspace(0, 1, scene.n_nodes))
     assert float(jnp.abs(q).max()) <= 1e-13 * 3.0 * 2.0
+
+
+def test_linear_projection_dissipates_and_leaves_quadratic_pw_and_boundary_layers_alone(built):
+    # linear_local_flux projects ∇pw on linear fields per support: (I - Π_c) is an orthogonal projector in
+    # the V N_c weighting, so the operator is symmetric negative semi-definite for any weights (the same
+    # energy argument as the mean's; round-off 1e-12 of its norm) ...
+    scene = SCENE
+    _, s0, st = built
+    rng = np.random.default_rng(0)
+    alpha = jnp.asarray(rng.uniform(0.5, 2.0, scene.n_points))
+    weights = jnp.asarray(rng.uniform(0.0, 1.0, scene.n_nodes))
+    a = _operator(st, s0.volume, alpha, weights, s0.xp)
+    norm = np.abs(a).max()
+    assert np.abs(a - a.T).max() <= 1e-12 * norm
+    assert np.linalg.eigvalsh(0.5 * (a + a.T)).max() <= 1e-12 * norm
+    # ... it still damps the mode that alternates row by row along depth (the column's two-node
+    # checkerboard): measured 0.27 of the operator's norm per unit mode, against 0.73 for the mean's
+    x = np.asarray(scene.nodes)
+    rows = np.where(np.searchsorted(np.unique(x[:, 1]), x[:, 1]) % 2 == 0, 1.0, -1.0)
+    assert rows @ a @ rows < -0.1 * norm * rows @ rows
+    # ... a gradient linear in x gives no flux, where the mean's gives one of the gradient's spread
+    # (0.71 here): the ridge that keeps a degenerate support solvable biases it by ~1e-12 relative
+    xp = np.asarray(s0.xp)
+    g = jnp.asarray(np.stack([1 + 2 * xp[:, 0] - 3 * xp[:, 1], -2 + 0.5 * xp[:, 0] + 4 * xp[:, 1]], 1))
+    q = linear_local_flux(st, s0.volume, jnp.full(scene.n_points, 2.0), g, s0.xp, weights)
+    assert float(jnp.abs(q).max()) <= 1e-9 * float(jnp.abs(g).max())
+    # ... and a drained boundary layer pw = 1 - exp(-depth / 0.2 m) (thickness ~h on the 0.25 m top) is
+    # pushed 10× less than by the mean's projection (nodal residual 0.016 vs 0.17 measured): the boundary
+    # nodes' truncated supports no longer shift the mean away from the point
+    pw = jnp.asarray(1.0 - np.exp(-(x[:, 1].max() - x[:, 1]) / 0.2))
+    one = jnp.ones(scene.n_points)
+    residual = [np.abs(np.asarray(st.weak_form(jnp.zeros_like(s0.volume), s0.volume[:, None] * q))).max()
+                for q in (linear_local_flux(st, s0.volume, one, st.gradient(pw), s0.xp),
+                          local_flux(st, s0.volume, one, st.gradient(pw)))]
+    assert residual[0] < 0.2 * residual[1], residual
 
 
 # slow: ~50 s each on 2 cores (a dense Jacobian); the default suite keeps the default strategy's check
