@@ -4,7 +4,8 @@
   against the unstabilized leapfrog refined to h/4 (to 0.5 s) and h/2 (to 2 s), read at the same
   positions through the refined run's LME field: max and rms error at 0.05, 0.5 and 2 s.
 - **column at the probes** (``column_probes``): the same errors at the centre line's node depths, where
-  probes read the field (the equal-order mode is zero at the points, not there).
+  probes read the field, each run read from its points (as probes read it) and through its LME
+  coefficients (the equal-order mode is zero at the points, not between them), against the h/4 run's points.
 - **column at 7.5 s** (``column75``): the unstabilized field (what ``auto`` runs) at h and h/2 against Terzaghi.
 - **strip footing at the probes** (``footing``, §5.2 at 0.1 s): each strategy's field at h (and the
   unstabilized h/2, and the h/4 runs themselves), read as a probe reads it (the run's LME field) at the h
@@ -34,7 +35,7 @@ import numpy as np
 from benchmarks.harness import parser, stopwatch, write_results
 from otmjax.stabilization import field_roughness
 
-COLUMN_STRATEGIES = ("none", "adaptive", "local", "projection", "stable-pairing")
+COLUMN_STRATEGIES = ("none", "adaptive", "local", "local-linear", "projection", "stable-pairing")
 CUT_STRATEGIES = ("none", "auto", "adaptive")  # auto: "plastic" there (the local form, one region)
 CUT_TIMES = (1.0, 2.0, 5.0, 10.0)
 
@@ -87,28 +88,33 @@ def column():
 
 def column_probes():
     """The column's field error where probes read it, at the centre line's node depths (not at the points):
-    none / auto / adaptive against the unstabilized h/4, at 0.05 and 0.5 s (max, rms [Pa])."""
+    none / auto / adaptive / local-linear against the unstabilized h/4 read at its own points (where its
+    mode is zero; carried from the 4 nearest), at 0.05 and 0.5 s (max, rms [Pa]); each run read as the
+    probes read it (from its points: ``step.point_field_weights``) and through its LME coefficients (how
+    probes read before)."""
     import otmjax
     from otmjax import scenes
-    from otmjax.stabilization import NONE
-    from otmjax.step import build_model, field_weights
+    from otmjax.step import point_field_weights
 
     coarse, params = scenes.consolidation(snapshot_times=(0.05, 0.5), t_end=0.5)
     nodes = np.asarray(coarse.nodes)
     line = np.isclose(nodes[:, 0], np.median(nodes[:, 0])) & (nodes[:, 1] < nodes[:, 1].max() - 1e-9)
     positions = nodes[line]  # below the drained top, where the field is 0 in every run
-    sc, p, nodal = _column_field(2, 0.5, (0.05, 0.5))
-    ref = _read(sc, p, nodal, positions)
-    N, nbr = (np.asarray(a) for a in field_weights(coarse, params, build_model(coarse, params, NONE).grid, positions))
+    sc, p = scenes.consolidation(spacing=((9.0, 0.125), (1.0, 0.0625)), snapshot_times=(0.05, 0.5), t_end=0.5)
+    fine = otmjax.simulate(sc, p, t_end=0.5, stabilization="none", chunk=2000)
+    ref = {round(s["t"], 2): _sample(np.asarray(sc.points), np.asarray(s["points_pw"]), positions) for s in fine.snapshots}
+    W, idx = point_field_weights(coarse, positions)
     rows = []
-    for name in ("none", "auto", "adaptive"):
+    for name in ("none", "auto", "adaptive", "local-linear"):
         res = otmjax.simulate(coarse, params, stabilization=name, chunk=2000)
         row = {"strategy": name, "ran": res.info["stabilization"]}
         for snap in res.snapshots:
             t = round(snap["t"], 2)
             if t in ref:
-                e = (N * np.asarray(snap["nodes_pw_coefficients"])[nbr]).sum(1) - ref[t]
-                row[f"t={t:g}"] = {"max": float(np.abs(e).max()), "rms": float(np.sqrt(np.mean(e**2)))}
+                read = {"from the points": (W * np.asarray(snap["points_pw"])[idx]).sum(1),
+                        "LME coefficients": _read(coarse, params, {0: np.asarray(snap["nodes_pw_coefficients"])}, positions)[0]}
+                row[f"t={t:g}"] = {how: {"max": float(np.abs(v - ref[t]).max()), "rms": float(np.sqrt(np.mean((v - ref[t]) ** 2)))}
+                                   for how, v in read.items()}
         rows.append(row)
         print(row, flush=True)
     return rows
@@ -175,7 +181,7 @@ def column75():
     return rows
 
 
-WAVE_STRATEGIES = ("none", "auto", "adaptive", "local", "projection")
+WAVE_STRATEGIES = ("none", "auto", "adaptive", "local", "local-linear", "projection")
 WAVE_DEPTHS = (0.25, 0.5, 1.0, 2.5)
 
 

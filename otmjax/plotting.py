@@ -23,21 +23,33 @@ def coefficients_key(snapshot) -> str:
 
 
 def field_profile(scene, params, snapshot, depth=201):
-    """(depth, pw) of the pw *field* Σ N_a pw_a along the scene's vertical profile line (initial
-    configuration, as the probes read it) at ``depth`` [m] below the top (or that many even depths): the
-    values the solution has there, unlike the nodal LME coefficients (``depth_profile``), which LME does
-    not interpolate."""
-    from .stabilization import get
-    from .step import build_model, field_weights
+    """(depth, pw) of the pw *field* along the scene's vertical profile line (initial configuration) at
+    ``depth`` [m] below the top (or that many even depths), read from the material points as the probes read
+    it (``step.point_field_weights``): the values the solution has there, unlike the nodal LME coefficients
+    (``depth_profile``), which LME does not interpolate and which carry the equal-order mode. ``params`` is
+    kept for callers (the reading needs the scene only)."""
+    from .step import point_field_weights
 
     x0 = scene.profile_x if scene.profile_x is not None else float(np.median(scene.nodes[:, 0]))
     top, bottom = scene.nodes[:, 1].max(), scene.nodes[:, 1].min()
     depth = np.linspace(0.0, top - bottom, depth) if np.ndim(depth) == 0 else np.asarray(depth, float)
-    n = len(depth)
+    W, idx = point_field_weights(scene, np.stack([np.full(len(depth), x0), top - depth], axis=1))
+    return depth, (W * points_pw(scene, params, snapshot)[idx]).sum(1)
+
+
+def points_pw(scene, params, snapshot):
+    """The snapshot's pw at the points; for one holding only the nodal coefficients (a file from before the
+    points were written), the coefficients interpolated at the points of the initial configuration."""
+    if "points_pw" in snapshot:
+        return np.asarray(snapshot["points_pw"])
+    import jax.numpy as jnp
+
+    from .stabilization import get
+    from .step import build_model, initial_state
+
     model = build_model(scene, params, get("none"))
-    N, nbr = field_weights(scene, params, model.grid, np.stack([np.full(n, x0), top - depth], axis=1))
-    pw = np.einsum("qk,qk->q", np.asarray(N), np.asarray(snapshot[coefficients_key(snapshot)])[np.asarray(nbr)])
-    return depth, pw
+    state = initial_state(model, params)
+    return np.asarray(model.stencil(state).interpolate(jnp.asarray(snapshot[coefficients_key(snapshot)], state.pw.dtype)))
 
 
 def run_status(info) -> str:

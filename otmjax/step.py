@@ -48,6 +48,9 @@ class Model(eqx.Module):
     radius: Any  # (P,) per-point neighbour search radius: the LME cut-off of the point's spacing
     probe_N: Any  # (n_probes, K) LME weights of the probes in the initial configuration
     probe_nbr: Any  # (n_probes, K)
+    # (n_probes, M) the probes' pw from the material points (``point_field_weights``): weights and points
+    probe_W: Any = None
+    probe_points: Any = None
     # M of the table read by node (``NodeStencil``) when the scene never re-maps, else 0 (sums by scatter)
     by_node_width: int = eqx.field(static=True, default=0)
     limits: Any = None  # (|pw|, |u|) beyond which the run is diverging: checks.magnitude_limits
@@ -87,9 +90,10 @@ def build_model(scene: Scene, params: Params, stabilization: Stabilization) -> M
         width = int(np.bincount(listed, minlength=scene.n_nodes).max())
     grid = CellGrid.build(scene.nodes, float(radius.max()), capacity=capacity)
     probe_N, probe_nbr = field_weights(scene, params, grid, [p for _, p in scene.probes])
+    probe_W, probe_points = (jnp.asarray(a) for a in point_field_weights(scene, [p for _, p in scene.probes]))
     node_region = _node_regions(scene) if stabilization.local else None  # only the local strategy reads it
-    return Model(scene, stabilization, grid, radius, probe_N, probe_nbr, width, magnitude_limits(scene, params),
-                 node_region)
+    return Model(scene, stabilization, grid, radius, probe_N, probe_nbr, probe_W=probe_W, probe_points=probe_points,
+                 by_node_width=width, limits=magnitude_limits(scene, params), node_region=node_region)
 
 
 def _node_regions(scene: Scene, block: int = 256):
@@ -135,6 +139,51 @@ def _probe_weights(grid, pos, nodes, h, gamma, tol0):
     table = grid(pos, nodes, cutoff_radius(h, gamma, tol0))
     shape = lme_shape_functions(pos, nodes, table.neighbors, table.mask, gamma / h**2)
     return shape.N, table.neighbors
+
+
+def point_field_weights(scene: Scene, positions, block: int = 256):
+    """(W, points), each (Q, M): the pw field at ``positions`` (initial configuration) read from the material
+    points, Σ_j W_qj pw(P_qj): a least-squares quadratic fit through the M nearest points (twice the
+    quadratic's terms: 12 in 2-D), weighted exp(-(r/h)²) with h the nearest point's spacing (moving least
+    squares; a term the points cannot tell from the others, as x² on a column two points wide, is left out,
+    so fields up to quadratic in the directions they span are read exactly). A position on a drained node
+    reads 0. Host (numpy), once per scene: the weights follow the points.
+
+    Why from the points and not Σ_a N_a pw_a: the momentum equation reads pw at the points only, and between
+    them the LME coefficients carry the equal-order mode, which is zero at the points (issue 18). Measured
+    on unstabilized runs against the refined unstabilized run's points: the strip footing's probe A at 0.1 s
+    reads 2.276 MPa (h/4: 2.257) from the points and 1.067 through the coefficients; the paper's column at
+    the centre line's node depths, max error 0.041 / 0.39 Pa at 0.05 / 0.5 s from the points against
+    0.31 / 2.0 through the coefficients (and 0.20 / 0.91 for the adaptive stabilization's coefficients).
+    Its cost: a fit is not exact where the field is not quadratic over ~2 h; the two-layer consolidation
+    (tests/test_regions.py) reads 1.1–1.3 % of the load off the analytic value at 0.25 m (a node
+    below the drained top) at 1–2 s, where the unstabilized coefficients read 0.3–0.4 %; linear fits read 3–4 %."""
+    pos = np.asarray(positions, dtype=float).reshape(-1, scene.dim)
+    points = np.asarray(scene.points, dtype=float)
+    d = scene.dim
+    terms = [()] + [(i,) for i in range(d)] + [(i, j) for i in range(d) for j in range(i, d)]
+    m = min(len(points), 2 * len(terms))
+    W, idx = np.zeros((len(pos), m)), np.zeros((len(pos), m), np.int32)
+    nodes, drained = np.asarray(scene.nodes), np.asarray(scene.drained)
+    for start in range(0, len(pos), block):
+        q = pos[start:start + block]
+        d2 = ((q[:, None] - points[None]) ** 2).sum(-1)
+        near = np.argsort(d2, axis=1)[:, :m]
+        idx[start:start + len(q)] = near
+        h = np.asarray(scene.point_spacing)[near[:, 0]]
+        for i, (x, nb) in enumerate(zip(q, near)):
+            sw = np.sqrt(np.exp(-np.take(d2[i], nb) / h[i] ** 2))
+            dx = (points[nb] - x) / h[i]
+            columns = []
+            for t in terms:  # constant, linear, quadratic: each kept only if the points tell it from the others
+                col = np.prod(dx[:, list(t)], axis=1) * sw
+                if np.linalg.matrix_rank(np.column_stack(columns + [col]), tol=1e-8 * m) > len(columns):
+                    columns.append(col)
+            W[start + i] = np.linalg.pinv(np.column_stack(columns))[0] * sw  # the fit's value at x
+        if drained.any():
+            on_drained = ((q[:, None] - nodes[drained][None]) ** 2).sum(-1).min(1) < (1e-9 * h) ** 2
+            W[start:start + len(q)][on_drained] = 0.0
+    return W, idx
 
 
 def _nearest_spacing(scene, pos):

@@ -7,26 +7,28 @@ from otmjax import scenes
 from otmjax.plotting import depth_profile, field_profile
 
 
-def test_the_profile_is_the_field_linear_fields_exactly_and_the_checkerboard_averaged():
+def test_the_profile_is_the_field_quadratic_fields_exactly_and_without_the_checkerboard():
     params = otmjax.Params()
     scene = scenes.column(params, height=2.0, spacing=0.25, name="t")
     top = scene.nodes[:, 1].max()
     depth = np.linspace(0.0, 2.0, 17)
-    # LME reproduces linear fields exactly (first-order consistency): the field is the line, to round-off
-    linear = {"nodes_pw_coefficients": 3.0 + 7.0 * (top - scene.nodes[:, 1])}
-    got_depth, pw = field_profile(scene, params, linear, depth)
-    np.testing.assert_allclose(pw, 3.0 + 7.0 * got_depth, rtol=0, atol=1e-9 * 17.0)
-    # a two-node checkerboard of ±1 Pa in the coefficients (the equal-order mode) is halved in the field at
-    # the nodes' depths and vanishes between them: measured 0.504 and < 3e-5 (LME γ = 1.8 spreads each N_a
-    # over ~3 spacings); the bounds leave 10 % and 30x room
+    # the profile reads the points by a quadratic least-squares fit: a pw quadratic in depth, given at the
+    # points, is read exactly at any depth (to round-off); the drained top reads 0
+    z = top - np.asarray(scene.points)[:, 1]
+    quadratic = {"points_pw": 3.0 + 7.0 * z - 2.0 * z**2}
+    got_depth, pw = field_profile(scene, params, quadratic, depth)
+    exact = np.where(got_depth == 0.0, 0.0, 3.0 + 7.0 * got_depth - 2.0 * got_depth**2)
+    np.testing.assert_allclose(pw, exact, rtol=0, atol=1e-9 * 17.0)
+    # a two-node checkerboard of ±1 Pa in the coefficients (the equal-order mode) is (nearly) zero at the
+    # points, so the profile does not show it, at the nodes' depths either: read through the coefficients
+    # it was 0.504 there (LME γ = 1.8 spreads each N_a over ~3 spacings); measured now ≤ 3.0e-3 (next to the
+    # one-sided rows, where the mode is not quite zero at the points; 2e-8 in the middle): bound 3× that
     rows = np.rint((top - scene.nodes[:, 1]) / 0.25).astype(int)
     checker = {"nodes_pw_coefficients": np.where(rows % 2 == 0, 1.0, -1.0)}
     _, coeff = depth_profile(scene, checker, "nodes_pw_coefficients")
     inner = (depth > 0.3) & (depth < 1.7)  # away from the boundaries, where LME is one-sided
     _, field = field_profile(scene, params, checker, depth)
-    at_nodes = np.isclose(np.mod(depth, 0.25), 0.0) | np.isclose(np.mod(depth, 0.25), 0.25)
-    assert np.abs(coeff).min() == 1.0 and np.abs(field[inner & at_nodes]).max() < 0.55
-    assert np.abs(field[inner & ~at_nodes]).max() < 1e-3
+    assert np.abs(coeff).min() == 1.0 and np.abs(field[inner]).max() < 1e-2
 
 
 def test_the_field_profile_reads_what_the_probes_record():
@@ -61,3 +63,21 @@ def test_the_reported_nodal_pw_is_the_projected_field_linear_in_the_interior_and
     rows = np.rint(depth / 0.25).astype(int)
     checker = node_field(model, s0.__class__(**{**vars(s0), "pw": np.where(rows % 2 == 0, 1.0, -1.0)}))
     assert np.abs(np.asarray(checker)[inner]).max() < 1e-6
+
+
+def test_reading_from_the_points_is_exact_for_quadratic_fields_on_any_layout():
+    # point_field_weights fits a quadratic through the nearest points: a field quadratic in x and y is read
+    # exactly at random positions of a wide column, and on one two points wide (x² cannot be told from the
+    # constant there: left out, so a field quadratic in depth and linear across is still exact), round-off
+    from otmjax.step import point_field_weights
+
+    params = otmjax.Params()
+    rng = np.random.default_rng(1)
+    for width, field in ((2.0, lambda x, y: 1 + 2 * x - 3 * y + 0.5 * x * x - x * y + 2 * y * y),
+                         (0.5, lambda x, y: 1 + 2 * x - 3 * y + 2 * y * y)):
+        scene = scenes.column(params, height=2.0, width=width, spacing=0.25, name="q")
+        points = np.asarray(scene.points)
+        where = rng.uniform((0.0, 0.0), (width, 2.0), size=(50, 2))
+        W, idx = point_field_weights(scene, where)
+        got = (W * field(points[:, 0], points[:, 1])[idx]).sum(1)
+        np.testing.assert_allclose(got, field(where[:, 0], where[:, 1]), rtol=0, atol=1e-9)
