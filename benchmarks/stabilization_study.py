@@ -6,6 +6,8 @@
 - **column at the probes** (``column_probes``): the same errors at the centre line's node depths, where
   probes read the field, each run read from its points (as probes read it) and through its LME
   coefficients (the equal-order mode is zero at the points, not between them), against the h/4 run's points.
+- **footing readings** (``footing_readings``): its probes read as the field and from the points, none and
+  adaptive, on the box layout and on a triangle mesh of it.
 - **column at 7.5 s** (``column75``): the unstabilized field (what ``auto`` runs) at h and h/2 against Terzaghi.
 - **strip footing at the probes** (``footing``, §5.2 at 0.1 s): each strategy's field at h (and the
   unstabilized h/2, and the h/4 runs themselves), read as a probe reads it (the run's LME field) at the h
@@ -14,7 +16,8 @@
   (12,800 points) read at their own points (where the equal-order mode is zero) and carried to each
   position from the 4 nearest.
 - **Terzaghi D.1** (``terzaghi``): relative L2 of the field against the analytic solution.
-- **wave** (``wave``): a wave-dominated column with a drained, harmonically loaded top against its h/4.
+- **wave** (``wave``): a wave-dominated column with a drained, harmonically loaded top against its h/4, the
+  probes reading the field (Σ N_a pw_a) and reading the points (``Scene.probe_reading``).
 - **vertical cut** (§5.3, 12 × 12 cells, 2 × 2 points per cell, Δt = 1 ms, to 10 s): field roughness
   (mean |pw_P − mean of its 4 nearest points|, at the current positions) and the rms / max difference from
   the same strategy at h/2 (24 × 24, Δt = 0.5 ms), read at each point from the 4 nearest refined points:
@@ -163,6 +166,42 @@ def footing(t=0.1):
     return {"rows": rows, "t": t, "reference_probes_MPa": {n: (r["probes"] / 1e6).tolist() for n, r in refs.items()}}
 
 
+def footing_readings(t=0.1):
+    """The strip footing's probes at the load's peak (0.1 s) read as the field (Σ N_a pw_a) and from the
+    points (``Scene.probe_reading = "points"``), unstabilized and adaptive, on the box layout and on a
+    meshio triangle mesh of it (two triangles per square, one point per triangle): whether reading from the
+    points makes the unstabilized run agree with the refined one (h/4 at its points: A 2.257, B 1.276 MPa)
+    and across layouts."""
+    import dataclasses
+    import tempfile
+
+    import meshio
+
+    import otmjax
+    from otmjax import scenes
+    from otmjax.loads import Harmonic
+    from otmjax.scenes.mesh import from_mesh, rectangle_mesh
+
+    box, params = scenes.get("strip-footing", snapshot_times=(t,), t_end=t)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "footing.msh"
+        meshio.write(path, rectangle_mesh(5.0, 10.0, 0.25, strips={"footing": ("top", 0.0, 1.0)}), file_format="gmsh22")
+        mesh = from_mesh(path, name="footing-mesh", fixed={"left": "x", "right": "x", "base": "y"},
+                         drained=("top", "footing"), pressure={"footing": {"factor": 1.0, "history": Harmonic(5.0)}},
+                         material=box.material, probes=box.probes, t_end=t, snapshot_times=(t,),
+                         neighbor_every=box.neighbor_every)
+    rows = []
+    for layout, scene in (("box", box), ("triangle mesh", mesh)):
+        for reading in ("field", "points"):
+            for name in ("none", "adaptive"):
+                res = otmjax.simulate(dataclasses.replace(scene, probe_reading=reading), params, t_end=t,
+                                      stabilization=name, chunk=2000)
+                rows.append({"layout": layout, "reading": reading, "strategy": name,
+                             "probes_MPa": {p: float(r["pw"][-1]) / 1e6 for p, r in res.probes.items()}})
+                print(rows[-1], flush=True)
+    return rows
+
+
 def column75():
     """The column at 7.5 s unstabilized (what ``auto`` runs it with) at h and h/2 against Terzaghi, in the
     field at the centre line's node depths: whether the error below 1 m is discretization (it converges)."""
@@ -185,8 +224,11 @@ WAVE_STRATEGIES = ("none", "auto", "adaptive", "local", "local-linear", "project
 WAVE_DEPTHS = (0.25, 0.5, 1.0, 2.5)
 
 
-def _wave_run(f_level, stabilization, frequency, periods):
-    """Probe histories (t, {depth: pw}) of the harmonic wave column refined 2**f_level times."""
+def _wave_run(f_level, stabilization, frequency, periods, reading="field"):
+    """Probe histories (t, {depth: pw}) of the harmonic wave column refined 2**f_level times, the probes
+    reading as ``reading`` says (``Scene.probe_reading``)."""
+    import dataclasses
+
     import otmjax
     from otmjax import scenes
     from otmjax.loads import Harmonic
@@ -196,6 +238,7 @@ def _wave_run(f_level, stabilization, frequency, periods):
     t_end = periods / frequency
     scene = scenes.column(p, height=5.0, width=2 * h, spacing=h, name="wave", probe_depths=WAVE_DEPTHS,
                           load_history=Harmonic(frequency, t_ramp=3 / frequency), t_end=t_end)
+    scene = dataclasses.replace(scene, probe_reading=reading)
     res = otmjax.simulate(scene, p, t_end=t_end, stabilization=stabilization, chunk=2000)
     return np.asarray(res.times), {z: np.asarray(res.probes[f"z={z:g}"]["pw"]) for z in WAVE_DEPTHS}, float(p.load), res.info
 
@@ -207,21 +250,22 @@ def wave(frequency=400.0, periods=10):
     field) over the last three periods against the unstabilized run at h/4, as fractions of the load's
     amplitude (half the load: (1 − cos)/2): the largest pointwise difference and the error of the
     amplitude (half the peak-to-peak); h/2 unstabilized for the reference's own convergence."""
-    t_ref, ref, load, _ = _wave_run(2, "none", frequency, periods)
-    last = t_ref[-1] - 3 / frequency
     rows = []
-    for level, names in ((0, WAVE_STRATEGIES), (1, ("none",))):
-        for name in names:
-            t, pw, _, info = _wave_run(level, name, frequency, periods)
-            sel = t >= last
-            amp = 0.5 * load
-            err = {f"z={z:g}": float(np.abs(pw[z][sel] - np.interp(t[sel], t_ref, ref[z])).max() / amp)
-                   for z in WAVE_DEPTHS}
-            ref_sel = t_ref >= last
-            amp_err = {f"z={z:g}": float((np.ptp(pw[z][sel]) - np.ptp(ref[z][ref_sel])) / 2 / amp) for z in WAVE_DEPTHS}
-            rows.append({"h": f"h/{2**level}", "strategy": name, "ran": info["stabilization"],
-                         "max_err_over_amplitude": err, "amplitude_err_over_amplitude": amp_err})
-            print(rows[-1], flush=True)
+    for reading in ("field", "points"):  # as the probes read: Σ N_a pw_a, or from the points
+        t_ref, ref, load, _ = _wave_run(2, "none", frequency, periods, reading)
+        last = t_ref[-1] - 3 / frequency
+        for level, names in ((0, WAVE_STRATEGIES), (1, ("none",))):
+            for name in names:
+                t, pw, _, info = _wave_run(level, name, frequency, periods, reading)
+                sel = t >= last
+                amp = 0.5 * load
+                err = {f"z={z:g}": float(np.abs(pw[z][sel] - np.interp(t[sel], t_ref, ref[z])).max() / amp)
+                       for z in WAVE_DEPTHS}
+                ref_sel = t_ref >= last
+                amp_err = {f"z={z:g}": float((np.ptp(pw[z][sel]) - np.ptp(ref[z][ref_sel])) / 2 / amp) for z in WAVE_DEPTHS}
+                rows.append({"reading": reading, "h": f"h/{2**level}", "strategy": name, "ran": info["stabilization"],
+                             "max_err_over_amplitude": err, "amplitude_err_over_amplitude": amp_err})
+                print(rows[-1], flush=True)
     return rows
 
 
@@ -342,7 +386,7 @@ def _modes_figure(shapes):
     plt.close(fig)
 
 
-PARTS = ("column", "column_probes", "footing", "column75", "terzaghi", "wave", "cut", "modes")
+PARTS = ("column", "column_probes", "footing", "footing_readings", "column75", "terzaghi", "wave", "cut", "modes")
 
 
 def main(argv=None):

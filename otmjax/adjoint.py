@@ -30,12 +30,13 @@ def _clock(s, t0, step0, dt):
 
 
 def probe_values(model, s):
-    """(pw (Q,), u (Q, d)) at the scene's probes: pw read from the material points around each
-    (``step.point_field_weights``: where the momentum equation reads it), u interpolated with the probes'
-    LME weights."""
-    pts = model.probe_points
-    pw_pts = jnp.einsum("qmk,qmk->qm", s.N[pts], s.pw[s.nbr[pts]])
-    pw = jnp.einsum("qm,qm->q", model.probe_W, pw_pts)
+    """(pw (Q,), u (Q, d)) at the scene's probes: the fields interpolated with the probes' LME weights, or pw
+    read from the material points around each where the scene asks (``Scene.probe_reading``)."""
+    if model.probe_W is None:
+        pw = jnp.einsum("qk,qk->q", model.probe_N, s.pw[model.probe_nbr])
+    else:
+        pts = model.probe_points
+        pw = jnp.einsum("qm,qm->q", model.probe_W, jnp.einsum("qmk,qmk->qm", s.N[pts], s.pw[s.nbr[pts]]))
     u = jnp.einsum("qk,qkd->qd", model.probe_N, s.u[model.probe_nbr])
     return pw, u
 

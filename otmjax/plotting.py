@@ -22,19 +22,29 @@ def coefficients_key(snapshot) -> str:
     return "nodes_pw_coefficients" if "nodes_pw_coefficients" in snapshot else "nodes_pw"
 
 
-def field_profile(scene, params, snapshot, depth=201):
-    """(depth, pw) of the pw *field* along the scene's vertical profile line (initial configuration) at
-    ``depth`` [m] below the top (or that many even depths), read from the material points as the probes read
-    it (``step.point_field_weights``): the values the solution has there, unlike the nodal LME coefficients
-    (``depth_profile``), which LME does not interpolate and which carry the equal-order mode. ``params`` is
-    kept for callers (the reading needs the scene only)."""
-    from .step import point_field_weights
+def field_profile(scene, params, snapshot, depth=201, read=None):
+    """(depth, pw) of the pw *field* along the scene's vertical profile line (initial configuration, as the
+    probes read it) at ``depth`` [m] below the top (or that many even depths): the values the solution has
+    there, unlike the nodal LME coefficients (``depth_profile``), which LME does not interpolate. ``read``
+    (default the scene's ``probe_reading``): "field", Σ N_a pw_a; "points", a quadratic fit through the
+    nearest material points (``step.point_field_weights``), without the equal-order mode."""
+    from .stabilization import get
+    from .step import READINGS, build_model, field_weights, point_field_weights
 
+    read = read or scene.probe_reading
+    if read not in READINGS:
+        raise ValueError(f"read = {read!r}: valid readings are {list(READINGS)}")
     x0 = scene.profile_x if scene.profile_x is not None else float(np.median(scene.nodes[:, 0]))
     top, bottom = scene.nodes[:, 1].max(), scene.nodes[:, 1].min()
     depth = np.linspace(0.0, top - bottom, depth) if np.ndim(depth) == 0 else np.asarray(depth, float)
-    W, idx = point_field_weights(scene, np.stack([np.full(len(depth), x0), top - depth], axis=1))
-    return depth, (W * points_pw(scene, params, snapshot)[idx]).sum(1)
+    positions = np.stack([np.full(len(depth), x0), top - depth], axis=1)
+    if read == "points":
+        W, idx = point_field_weights(scene, positions)
+        return depth, (W * points_pw(scene, params, snapshot)[idx]).sum(1)
+    model = build_model(scene, params, get("none"))
+    N, nbr = field_weights(scene, params, model.grid, positions)
+    pw = np.einsum("qk,qk->q", np.asarray(N), np.asarray(snapshot[coefficients_key(snapshot)])[np.asarray(nbr)])
+    return depth, pw
 
 
 def points_pw(scene, params, snapshot):

@@ -53,9 +53,12 @@ Each strategy changes two coefficients of the discrete mass balance, with α = �
   roughness from the column's physical early waves was not found (README, "Judged in the field"). The
   case against it as the default was that unstabilized the equal-order mode, zero at the points, shows
   between them, where probes read it through the LME coefficients (the column at the node depths against
-  h/4: 0.31 / 2.0 Pa max at 0.05 / 0.5 s, adaptive 0.20 / 0.91). Probes and profiles now read pw from the
-  points (``step.point_field_weights``), where the mode is zero: 0.041 / 0.39 Pa unstabilized, and the strip
-  footing's probe A 2.276 MPa against h/4's 2.257 (through the coefficients 1.067; adaptive 2.300).
+  h/4: 0.31 / 2.0 Pa max at 0.05 / 0.5 s, adaptive 0.20 / 0.91). Read from the points instead
+  (``Scene.probe_reading = "points"``, ``step.point_field_weights``), where the mode is zero: 0.041 / 0.39 Pa
+  unstabilized, and the strip footing's probe A 2.276 MPa against h/4's 2.257 (as the field 1.067; adaptive
+  2.300). But on a triangle mesh of the footing (one point per triangle) the unstabilized field is wrong at
+  the points themselves: probe A 1.980 MPa read from them against the box's 2.277, where ``adaptive`` gives
+  2.294 / 2.300; so an unstabilized default stays refused (session 16).
 - ``local-linear`` (ours, for comparison): ``local`` with the gradient projected on linear fields per
   support (``linear_local_flux``) instead of constants: zero on any quadratic pw, at boundaries too, so a
   drained boundary layer of thickness ~h is pushed 10× less; still dissipative for any weights and still

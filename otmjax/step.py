@@ -48,7 +48,8 @@ class Model(eqx.Module):
     radius: Any  # (P,) per-point neighbour search radius: the LME cut-off of the point's spacing
     probe_N: Any  # (n_probes, K) LME weights of the probes in the initial configuration
     probe_nbr: Any  # (n_probes, K)
-    # (n_probes, M) the probes' pw from the material points (``point_field_weights``): weights and points
+    # (n_probes, M) the probes' pw from the material points (``point_field_weights``): weights and points,
+    # where the scene reads them so (``Scene.probe_reading == "points"``), else None
     probe_W: Any = None
     probe_points: Any = None
     # M of the table read by node (``NodeStencil``) when the scene never re-maps, else 0 (sums by scatter)
@@ -63,6 +64,9 @@ class Model(eqx.Module):
         if self.by_node_width:
             return NodeStencil(s.nbr, s.mask, s.N, s.dN, self.scene.n_nodes, s.by_node)
         return Stencil(s.nbr, s.mask, s.N, s.dN, self.scene.n_nodes)
+
+READINGS = ("field", "points")  # Scene.probe_reading
+
 
 def build_model(scene: Scene, params: Params, stabilization: Stabilization) -> Model:
     """Derive the static neighbour grid (sized from the initial layout) and the probe weights.
@@ -90,7 +94,11 @@ def build_model(scene: Scene, params: Params, stabilization: Stabilization) -> M
         width = int(np.bincount(listed, minlength=scene.n_nodes).max())
     grid = CellGrid.build(scene.nodes, float(radius.max()), capacity=capacity)
     probe_N, probe_nbr = field_weights(scene, params, grid, [p for _, p in scene.probes])
-    probe_W, probe_points = (jnp.asarray(a) for a in point_field_weights(scene, [p for _, p in scene.probes]))
+    if scene.probe_reading not in READINGS:
+        raise ValueError(f"probe_reading = {scene.probe_reading!r}: valid readings are {list(READINGS)}")
+    probe_W = probe_points = None
+    if scene.probe_reading == "points":
+        probe_W, probe_points = (jnp.asarray(a) for a in point_field_weights(scene, [p for _, p in scene.probes]))
     node_region = _node_regions(scene) if stabilization.local else None  # only the local strategy reads it
     return Model(scene, stabilization, grid, radius, probe_N, probe_nbr, probe_W=probe_W, probe_points=probe_points,
                  by_node_width=width, limits=magnitude_limits(scene, params), node_region=node_region)

@@ -4,6 +4,8 @@ The default-suite tests are short (≤ 0.05 s simulated on a 4 m graded column);
 and T_v = 0.3 are marked slow (``pytest -m slow``) and their figures are in benchmarks/column_study.py.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -13,50 +15,54 @@ from otmjax import scenes
 GRADED = ((3.0, 0.5), (1.0, 0.25))  # the paper's 0.25 m top metre over 0.5 m, on a 4 m column
 
 
-def _oscillation(stabilization, t=0.05, **kw):
-    """Profile metrics at t of the pw field (read from the points, as probes read it) and of the nodal
-    LME coefficients."""
+def _oscillation(stabilization, t=0.05, reading="field", **kw):
     scene, params = scenes.get("consolidation", height=4.0, spacing=GRADED, **kw)
+    scene = dataclasses.replace(scene, probe_reading=reading)
     res = otmjax.simulate(scene, params, t_end=t, stabilization=stabilization)
-    snap = res.snapshots[-1]
-    return scenes.profile_metrics(scene, params, snap), scenes.profile_metrics(scene, params, snap, field=False)
+    return scenes.profile_metrics(scene, params, res.snapshots[-1])
 
 
 # the always-on projection slow (~20 s on 2 cores): the default's claim stays in the default suite
 @pytest.mark.parametrize("stabilization", ["adaptive", pytest.param("projection", marks=pytest.mark.slow)])
-def test_the_early_oscillation_lives_in_the_coefficients_and_the_stabilization_cuts_it_there(stabilization):
-    # REFERENCE E.4 item 7: the unstabilized 2-D column's nodal coefficients alternate high/low near the
-    # drained top at early times (measure ~10 at 0.05 s); the stabilization cuts that at least 5x.
-    none_field, none_coef = _oscillation("none")
-    ours_field, ours_coef = _oscillation(stabilization)
-    assert none_coef["oscillation"] > 5.0
-    assert ours_coef["oscillation"] < none_coef["oscillation"] / 5.0, (none_coef, ours_coef)
-    # but the field the momentum equation reads (pw at the points, read between them as the probes read it)
-    # does not oscillate unstabilized: measured 0.14 (adaptive 0.21): the alternation is the equal-order mode,
-    # zero at the points (issue 18); the bound leaves 3x room and is 35x below the coefficients' measure
-    assert none_field["oscillation"] < 0.5, none_field
-    # and it is as close to Terzaghi below 1 m (0.032 Pa at a load of 0.67 Pa; adaptive 0.042): within 10 %
-    # of the load
-    assert none_field["err_below_1m"] < 0.1 * none_field["load"], none_field
-    assert min(none_field["min_pw"], ours_field["min_pw"]) >= -1e-9  # no sign change
+def test_stabilization_cuts_early_oscillation_five_times(stabilization):
+    # REFERENCE E.4 item 7: the unstabilized 2-D column alternates high/low near the drained top at early
+    # times (measure ~10 at 0.05 s); the issue's bar for our default is a cut of at least 5x.
+    none = _oscillation("none")
+    ours = _oscillation(stabilization)
+    assert none["oscillation"] > 5.0  # the pathology is there to be cured
+    assert ours["oscillation"] < none["oscillation"] / 5.0, (none, ours)
+    assert ours["min_pw"] >= -1e-9  # no sign change
+
+
+def test_read_from_the_points_the_unstabilized_early_column_does_not_oscillate():
+    # the same profile read from the points (probe_reading="points"), where the equal-order mode is zero:
+    # measured 0.14 (adaptive 0.21; read as the field 8.9 and 0.90): the alternation above is the mode
+    # (issue 18); the bound leaves 3x room. Below 1 m it is as close to Terzaghi (0.032 Pa at a load of
+    # 0.67 Pa): within 10 % of the load
+    none = _oscillation("none", reading="points")
+    assert none["oscillation"] < 0.5, none
+    assert none["err_below_1m"] < 0.1 * none["load"] and none["min_pw"] >= -1e-9, none
 
 
 @pytest.mark.slow  # 24 s: the column at h/4 (to 0.05 s only)
 def test_the_probes_read_the_refined_field_without_stabilization():
     # the paper's column at 0.05 s unstabilized, probes every 0.25 m (the node depths of the top metre, where
-    # the equal-order mode sits between the points), against the same run at h/4: read from the points,
-    # max error 0.041 Pa (adaptive: 0.040) at a load of 0.67 Pa; through the LME coefficients it was 0.31.
+    # the equal-order mode sits between the points), against the same run at h/4: read from the points
+    # (probe_reading="points"), max error 0.041 Pa (adaptive: 0.040) at a load of 0.67 Pa; read as the field
+    # (Σ N_a pw_a, the default) 0.31.
     # Bound 0.1 Pa (15 % of the load): 2.4x room, 3x below the coefficients' reading
     depths = tuple(float(z) for z in np.arange(0.25, 9.76, 0.25))
     read = {}
     for f in (1, 4):
         scene, params = scenes.consolidation(spacing=((9.0, 0.5 / f), (1.0, 0.25 / f)), probe_depths=depths,
                                              t_end=0.05, snapshot_times=())
+        scene = dataclasses.replace(scene, probe_reading="points")
         res = otmjax.simulate(scene, params, t_end=0.05, stabilization="none")
         read[f] = np.array([float(res.probes[f"z={z:g}"]["pw"][-1]) for z in depths])
     assert np.abs(read[1] - read[4]).max() < 0.1, np.abs(read[1] - read[4]).max()
 
 
+@pytest.mark.slow  # 25 s; the predictor-corrector is not the default integrator (its growth: test_stability)
 def test_paper_scheme_fails_unstabilized_and_completes_stabilized():
     # The paper's claim (§5.1) for its predictor-corrector: without stabilization the run breaks down.
     # Undrained, it grows by sqrt(1 + CFL^2) per step (E.4 item 1), so it diverges within ~0.01 s here;

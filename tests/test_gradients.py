@@ -27,9 +27,8 @@ STAB = "adaptive"  # τ0 scales its α (auto would run this elastic column unsta
 X0 = jnp.ones(len(FIELDS))  # the loss is a function of multipliers of the base values: FD steps are relative
 # Relative FD steps (coarse, fine) per field, from a scan over 1e-3 … 3e-5 of FD − exact: E's truncation error
 # is large (the wave phase after 10³ steps depends on E: 1.8e-4 at 1e-3, falling as h²: 1.8e-6 at 1e-4);
-# dL/dτ0 is only ~1 % of L, so round-off in L shows sooner as the step shrinks (1.5e-6 at 1e-4). With the
-# probes read from the points E's steps 3e-4 and 1e-4 differed by 3.1e-5: E takes 1e-4 and 5e-5.
-FD_STEPS = {"k": (1e-3, 3e-4), "tau0": (1e-3, 3e-4), "E": (1e-4, 5e-5)}
+# dL/dτ0 is only ~1 % of L, so round-off in L shows sooner as the step shrinks (1.5e-6 at 1e-4).
+FD_STEPS = {"k": (1e-3, 3e-4), "tau0": (1e-3, 3e-4), "E": (3e-4, 1e-4)}
 
 
 def _reference():

@@ -1,33 +1,56 @@
 """Profiles and plots read the pw field (Σ N_a pw_a where it is drawn), not the nodal LME coefficients."""
 
 import numpy as np
+import pytest
 
 import otmjax
 from otmjax import scenes
 from otmjax.plotting import depth_profile, field_profile
 
 
-def test_the_profile_is_the_field_quadratic_fields_exactly_and_without_the_checkerboard():
+def test_the_profile_is_the_field_linear_fields_exactly_and_the_checkerboard_averaged():
     params = otmjax.Params()
     scene = scenes.column(params, height=2.0, spacing=0.25, name="t")
     top = scene.nodes[:, 1].max()
     depth = np.linspace(0.0, 2.0, 17)
-    # the profile reads the points by a quadratic least-squares fit: a pw quadratic in depth, given at the
-    # points, is read exactly at any depth (to round-off); the drained top reads 0
-    z = top - np.asarray(scene.points)[:, 1]
-    quadratic = {"points_pw": 3.0 + 7.0 * z - 2.0 * z**2}
-    got_depth, pw = field_profile(scene, params, quadratic, depth)
-    exact = np.where(got_depth == 0.0, 0.0, 3.0 + 7.0 * got_depth - 2.0 * got_depth**2)
-    np.testing.assert_allclose(pw, exact, rtol=0, atol=1e-9 * 17.0)
-    # a two-node checkerboard of ±1 Pa in the coefficients (the equal-order mode) is (nearly) zero at the
-    # points, so the profile does not show it, at the nodes' depths either: read through the coefficients
-    # it was 0.504 there (LME γ = 1.8 spreads each N_a over ~3 spacings); measured now ≤ 3.0e-3 (next to the
-    # one-sided rows, where the mode is not quite zero at the points; 2e-8 in the middle): bound 3× that
+    # LME reproduces linear fields exactly (first-order consistency): the field is the line, to round-off
+    linear = {"nodes_pw_coefficients": 3.0 + 7.0 * (top - scene.nodes[:, 1])}
+    got_depth, pw = field_profile(scene, params, linear, depth)
+    np.testing.assert_allclose(pw, 3.0 + 7.0 * got_depth, rtol=0, atol=1e-9 * 17.0)
+    # a two-node checkerboard of ±1 Pa in the coefficients (the equal-order mode) is halved in the field at
+    # the nodes' depths and vanishes between them: measured 0.504 and < 3e-5 (LME γ = 1.8 spreads each N_a
+    # over ~3 spacings); the bounds leave 10 % and 30x room
     rows = np.rint((top - scene.nodes[:, 1]) / 0.25).astype(int)
     checker = {"nodes_pw_coefficients": np.where(rows % 2 == 0, 1.0, -1.0)}
     _, coeff = depth_profile(scene, checker, "nodes_pw_coefficients")
     inner = (depth > 0.3) & (depth < 1.7)  # away from the boundaries, where LME is one-sided
     _, field = field_profile(scene, params, checker, depth)
+    at_nodes = np.isclose(np.mod(depth, 0.25), 0.0) | np.isclose(np.mod(depth, 0.25), 0.25)
+    assert np.abs(coeff).min() == 1.0 and np.abs(field[inner & at_nodes]).max() < 0.55
+    assert np.abs(field[inner & ~at_nodes]).max() < 1e-3
+
+
+def test_the_profile_read_from_the_points_is_exact_for_quadratic_fields_and_without_the_checkerboard():
+    params = otmjax.Params()
+    scene = scenes.column(params, height=2.0, spacing=0.25, name="t")
+    top = scene.nodes[:, 1].max()
+    depth = np.linspace(0.0, 2.0, 17)
+    # read='points' fits a quadratic through the nearest points: a pw quadratic in depth, given at the
+    # points, is read exactly at any depth (to round-off); the drained top reads 0
+    z = top - np.asarray(scene.points)[:, 1]
+    quadratic = {"points_pw": 3.0 + 7.0 * z - 2.0 * z**2}
+    got_depth, pw = field_profile(scene, params, quadratic, depth, read="points")
+    exact = np.where(got_depth == 0.0, 0.0, 3.0 + 7.0 * got_depth - 2.0 * got_depth**2)
+    np.testing.assert_allclose(pw, exact, rtol=0, atol=1e-9 * 17.0)
+    # a two-node checkerboard of ±1 Pa in the coefficients (the equal-order mode) is (nearly) zero at the
+    # points, so the profile does not show it, at the nodes' depths either: read as the field (above) it is
+    # 0.504 there (LME γ = 1.8 spreads each N_a over ~3 spacings); measured now ≤ 3.0e-3 (next to the
+    # one-sided rows, where the mode is not quite zero at the points; 2e-8 in the middle): bound 3× that
+    rows = np.rint((top - scene.nodes[:, 1]) / 0.25).astype(int)
+    checker = {"nodes_pw_coefficients": np.where(rows % 2 == 0, 1.0, -1.0)}
+    _, coeff = depth_profile(scene, checker, "nodes_pw_coefficients")
+    inner = (depth > 0.3) & (depth < 1.7)  # away from the boundaries, where LME is one-sided
+    _, field = field_profile(scene, params, checker, depth, read="points")
     assert np.abs(coeff).min() == 1.0 and np.abs(field[inner]).max() < 1e-2
 
 
@@ -81,3 +104,14 @@ def test_reading_from_the_points_is_exact_for_quadratic_fields_on_any_layout():
         W, idx = point_field_weights(scene, where)
         got = (W * field(points[:, 0], points[:, 1])[idx]).sum(1)
         np.testing.assert_allclose(got, field(where[:, 0], where[:, 1]), rtol=0, atol=1e-9)
+
+
+def test_an_unknown_reading_is_refused_with_the_valid_ones():
+    import dataclasses
+
+    params = otmjax.Params()
+    scene = scenes.column(params, height=1.0, spacing=0.25, name="t", probe_depths=(0.5,))
+    with pytest.raises(ValueError, match=r"probe_reading = 'nodes'.*\['field', 'points'\]"):
+        otmjax.simulate(dataclasses.replace(scene, probe_reading="nodes"), params, t_end=1e-4)
+    with pytest.raises(ValueError, match=r"read = 'nodes'"):
+        field_profile(scene, params, {"points_pw": np.zeros(scene.n_points)}, 5, read="nodes")
