@@ -39,21 +39,32 @@ def _operator(stencil, volume, alpha, weights, xp=None):
     return np.asarray(jax.jacfwd(apply)(jnp.zeros(stencil.n_nodes)))
 
 
+def _random_operator(built, linear=False):
+    """The operator with random ω per node and α per point (of the linear projection with ``linear``)."""
+    _, s0, st = built
+    rng = np.random.default_rng(0)
+    alpha = jnp.asarray(rng.uniform(0.5, 2.0, SCENE.n_points))
+    weights = jnp.asarray(rng.uniform(0.0, 1.0, SCENE.n_nodes))
+    return _operator(st, s0.volume, alpha, weights, s0.xp if linear else None)
+
+
+def _assert_dissipative(a):
+    """Symmetric and negative semi-definite to round-off (1e-12 of its norm); returns the norm."""
+    norm = np.abs(a).max()
+    assert norm > 0
+    assert np.abs(a - a.T).max() <= 1e-12 * norm
+    assert np.linalg.eigvalsh(0.5 * (a + a.T)).max() <= 1e-12 * norm
+    return norm
+
+
 def test_local_projection_dissipates_for_any_weights(built):
     # The energy argument of local_flux: E = Σ_c ω_c Σ_P V N_c |∇pw_P - ḡ_c|² ≥ 0 for any ω_c ≥ 0, and the
     # operator is -∂E/∂pw, so it must be symmetric and negative semi-definite whatever the weights: here
     # random ω per node and α per point on the paper's graded layout (the projection's weight could not vary,
     # its wide term is not symmetric then). Round-off: 1e-12 of the operator's norm.
     scene = SCENE
-    _, s0, st = built
-    rng = np.random.default_rng(0)
-    alpha = jnp.asarray(rng.uniform(0.5, 2.0, scene.n_points))
-    weights = jnp.asarray(rng.uniform(0.0, 1.0, scene.n_nodes))
-    a = _operator(st, s0.volume, alpha, weights)
-    norm = np.abs(a).max()
-    assert norm > 0
-    assert np.abs(a - a.T).max() <= 1e-12 * norm
-    assert np.linalg.eigvalsh(0.5 * (a + a.T)).max() <= 1e-12 * norm
+    a = _random_operator(built)
+    norm = _assert_dissipative(a)
     # and it is not zero on a checkerboard: the mode it exists to damp loses energy
     x = np.asarray(scene.nodes)
     ix, iy = (np.searchsorted(np.unique(x[:, i]), x[:, i]) for i in (0, 1))  # row and column of each node
@@ -76,13 +87,8 @@ def test_linear_projection_dissipates_and_leaves_quadratic_pw_and_boundary_layer
     # energy argument as the mean's; round-off 1e-12 of its norm) ...
     scene = SCENE
     _, s0, st = built
-    rng = np.random.default_rng(0)
-    alpha = jnp.asarray(rng.uniform(0.5, 2.0, scene.n_points))
-    weights = jnp.asarray(rng.uniform(0.0, 1.0, scene.n_nodes))
-    a = _operator(st, s0.volume, alpha, weights, s0.xp)
-    norm = np.abs(a).max()
-    assert np.abs(a - a.T).max() <= 1e-12 * norm
-    assert np.linalg.eigvalsh(0.5 * (a + a.T)).max() <= 1e-12 * norm
+    a = _random_operator(built, linear=True)
+    norm = _assert_dissipative(a)
     # ... it still damps the mode that alternates row by row along depth (the column's two-node
     # checkerboard): measured 0.27 of the operator's norm per unit mode, against 0.73 for the mean's
     x = np.asarray(scene.nodes)
@@ -92,7 +98,7 @@ def test_linear_projection_dissipates_and_leaves_quadratic_pw_and_boundary_layer
     # (0.71 here): the ridge that keeps a degenerate support solvable biases it by ~1e-12 relative
     xp = np.asarray(s0.xp)
     g = jnp.asarray(np.stack([1 + 2 * xp[:, 0] - 3 * xp[:, 1], -2 + 0.5 * xp[:, 0] + 4 * xp[:, 1]], 1))
-    q = linear_local_flux(st, s0.volume, jnp.full(scene.n_points, 2.0), g, s0.xp, weights)
+    q = linear_local_flux(st, s0.volume, jnp.full(scene.n_points, 2.0), g, s0.xp, jnp.linspace(0, 1, scene.n_nodes))
     assert float(jnp.abs(q).max()) <= 1e-9 * float(jnp.abs(g).max())
     # ... and a drained boundary layer pw = 1 - exp(-depth / 0.2 m) (thickness ~h on the 0.25 m top) is
     # pushed 10× less than by the mean's projection (nodal residual 0.016 vs 0.17 measured): the boundary
