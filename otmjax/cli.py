@@ -39,7 +39,7 @@ def _parser():
                    "when resuming)")
     r.add_argument("--integrator", default=None, help="leapfrog | predictor-corrector (default: leapfrog, or "
                    "the scene file's)")
-    r.add_argument("--stabilization", default=None, help="adaptive | auto | plastic | local | projection | stable-pairing | dme | "
+    r.add_argument("--stabilization", default=None, help="adaptive | auto | plastic | local | local-linear | projection | stable-pairing | dme | "
                    "none (default: adaptive, or the scene file's; auto: chosen per scene, said in the summary)")
     r.add_argument("--unstabilized", action="store_true", help="stabilization none with the default integrator")
     r.add_argument("--tau0", type=float, default=None, help="stabilization factor τ0 of α = τ0 h/(ρ Vc)")

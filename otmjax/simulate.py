@@ -206,7 +206,9 @@ def simulate(
         integrator: "leapfrog" (default, stable undrained) or "predictor-corrector" (the paper's), or an
             integrator object. stabilization: "adaptive" (default), "auto" (``stabilization.choose`` per
             scene and integrator, its reason in ``info["stabilization_choice"]``), "plastic", "local",
-            "projection", "stable-pairing", "dme", "none".
+            "local-linear", "projection", "stable-pairing", "dme", "none" (``otmjax.stabilization``). Probes
+            read pw as the field Σ N_a pw_a, or from the material points where the scene's
+            ``probe_reading`` is "points".
         saveat: ``SaveAt(times, every, fn)``: snapshot times, record cadence and a function of the state
             recorded beside the probes (``Result.saved``); ``snapshot_times`` and ``record_every`` are
             shorthands for its first two.

@@ -62,9 +62,10 @@ Each strategy changes two coefficients of the discrete mass balance, with α = �
 - ``local-linear`` (ours, for comparison): ``local`` with the gradient projected on linear fields per
   support (``linear_local_flux``) instead of constants: zero on any quadratic pw, at boundaries too, so a
   drained boundary layer of thickness ~h is pushed 10× less; still dissipative for any weights and still
-  damping the row-by-row mode (0.27 of the operator's norm against 0.73). On the paper's column against h/4
-  at the points it lies between: max 0.106 / 1.52 Pa at 0.05 / 0.5 s (none 0.075 / 1.28, local 0.161 /
-  2.20); it does not make the stabilized field as accurate as the unstabilized one. 20 node sums and
+  damping the row-by-row mode (0.27 of the operator's norm against 0.73). On the paper's column at the
+  points (against h/4 and h/2 read through their LME fields, ``stabilization_study --only column``) it lies
+  between: max 0.065 / 1.65 / 5.00 Pa at 0.05 / 0.5 / 2 s (none 0.043 / 1.42 / 4.85, local 0.090 / 2.34 /
+  5.73); it does not make the stabilized field as accurate as the unstabilized one. 20 node sums and
   interpolations a step against local's 7.
 """
 
@@ -287,7 +288,11 @@ def linear_local_flux(stencil, volume, alpha, grad_pw, xp, weights=1.0):
     grad_x = jnp.stack([jnp.stack(rest[d + d * i: d + d * (i + 1)], -1) for i in range(d)], -2) / safe[:, None, None]
     cov_gx = grad_x - mean_grad[:, :, None] * mean_x[:, None, :]  # (Nn, d, d): Σ V N (g - ḡ)(x - x̄)ᵀ / m
     eye = jnp.eye(d, dtype=cov.dtype)
-    ridge = 1e-12 * jnp.trace(cov, axis1=-2, axis2=-1)[:, None, None] * eye + jnp.finfo(cov.dtype).tiny * eye
+    # a support whose points do not span every direction has a singular spread: the ridge keeps it solvable,
+    # sized above the round-off of C = E[xx] − x̄x̄ (ε × the raw second moment), so in float32 too
+    raw = sum(second[(i, i)] for i in range(d))
+    eps = jnp.finfo(cov.dtype).eps
+    ridge = (1e-12 * jnp.trace(cov, axis1=-2, axis2=-1) + 16 * eps * raw + jnp.finfo(cov.dtype).tiny)[:, None, None] * eye
     slope = jnp.linalg.solve(cov + ridge, jnp.swapaxes(cov_gx, -1, -2))  # solves C Bᵀ = cov_gxᵀ
     slope = jnp.swapaxes(slope, -1, -2)  # B (Nn, d, d): ∇pw ≈ ḡ + B (x - x̄)
     omega = weights * m_alpha / safe

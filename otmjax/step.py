@@ -179,11 +179,16 @@ def point_field_weights(scene: Scene, positions, block: int = 256):
         near = np.argsort(d2, axis=1)[:, :m]
         idx[start:start + len(q)] = near
         h = np.asarray(scene.point_spacing)[near[:, 0]]
+        far = np.sqrt(d2[np.arange(len(q)), near[:, 0]]) > 3.0 * h
+        if far.any():
+            raise ValueError(f"position {tuple(float(v) for v in q[np.argmax(far)])} is more than 3 spacings from any material point: "
+                             "pw cannot be read there from the points (probe_reading='points'); move it into the body")
         for i, (x, nb) in enumerate(zip(q, near)):
-            sw = np.sqrt(np.exp(-np.take(d2[i], nb) / h[i] ** 2))
+            r2 = np.take(d2[i], nb)
+            sw = np.sqrt(np.exp(-(r2 - r2.min()) / h[i] ** 2))  # the nearest point weighs 1: a relative rank test
             dx = (points[nb] - x) / h[i]
-            columns = []
-            for t in terms:  # constant, linear, quadratic: each kept only if the points tell it from the others
+            columns = [sw]  # the constant always (its coefficient is the value read)
+            for t in terms[1:]:  # linear, quadratic: each kept only if the points tell it from the others
                 col = np.prod(dx[:, list(t)], axis=1) * sw
                 if np.linalg.matrix_rank(np.column_stack(columns + [col]), tol=1e-8 * m) > len(columns):
                     columns.append(col)

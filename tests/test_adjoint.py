@@ -42,7 +42,7 @@ def test_a_loop_of_ones_own_over_make_step_gives_simulates_numbers():
 @pytest.mark.slow  # ~20 s; calibrate's default test runs through Bounded in the default suite
 def test_bounded_takes_each_runs_own_dt_in_one_program():
     # k = 1e-2 and 1e-1 m/s on the calibration column (Kw = 1e7): the diffusion bound sets dt (0.72 and
-    # 0.095 ms against CFL 1.26 ms), so a run compiled for 2,000 steps takes 220 and 1,600 of them
+    # 0.095 ms against CFL 1.26 ms), so a run compiled for 2,000 steps takes ~210 and ~1,580 of them
     from otmjax.loads import Ramp
     from otmjax.scenes.column import terzaghi_params
     from otmjax.sweep import time_step, traced_run
@@ -67,3 +67,15 @@ def test_bounded_takes_each_runs_own_dt_in_one_program():
                                        rtol=1e-9, atol=1e-9)
         assert np.all(np.diff(np.asarray(res.times)) > 0)  # skipped chunks' records go on past t_end
     assert run._cache_size() == 1  # one compilation for both
+    # the gradient through the masked steps of the last chunk is that of the run at that dt (the masked steps
+    # keep the state: their derivative is the identity; the reviewer measured 1.7e-16 relative apart)
+    k = 1e-2
+    steps = int(run(k).final.step)
+
+    def total(k, bounded):
+        kw = {"dt": t_end / cap, "adjoint": otmjax.Bounded(block=20)} if bounded else {"dt": t_end / steps}
+        res = traced_run(scene, params.replace(k=k), t_end=t_end, **kw)
+        return sum(jax.numpy.sum(rec["pw"][:steps]) for rec in res.probes.values())
+
+    grads = [float(jax.jit(jax.grad(lambda k, b=b: total(k, b)))(k)) for b in (True, False)]
+    assert grads[0] == pytest.approx(grads[1], rel=1e-9), grads

@@ -1,6 +1,7 @@
 """``otmjax.calibrate``: recovery of k (and τ0) from synthetic probe histories, input checks, bounds, CLI."""
 
 import json
+import math
 
 import h5py
 import jax
@@ -33,8 +34,8 @@ def data():
 def test_recovers_k_from_ten_times_off(data):
     start = TRUE.replace(k=TRUE.k / 10)
     result = calibrate(SCENE, start, data, fit=("k",), steps=40, bounds={"k": (1e-5, 3e-3)})
-    # the issue's bar; measured -4.8e-4: the fit's runs take their own dt (0.96 ms, the bound in whole chunks),
-    # the data's was 1.01 ms (with sim_kwargs={"dt": DT}: 6.8e-6; 3e-7 with reverse mode before, default Adam)
+    # the issue's bar; measured -4.8e-4 when each run's steps were rounded up to whole chunks (its dt 0.96 ms
+    # against the data's 1.01; with sim_kwargs={"dt": DT}: 6.8e-6); now each at simulate's step count
     assert abs(float(result.params.k) / float(TRUE.k) - 1) < 0.01, result.param_history["k"]
     k = result.param_history["k"]
     assert np.all((k >= 1e-5) & (k <= 3e-3))  # every iterate stayed within the bounds
@@ -155,8 +156,9 @@ def test_each_iterate_runs_at_its_own_time_step():
     fit = calibrate(SCENE, true.replace(k=1e-1), data, fit=("k",), steps=20, bounds={"k": (1e-3, 1e-1)})
     dts = fit.info["dt_history"]
     start_bound = time_step(SCENE, [true.replace(k=1e-1)], {})
-    assert dts[0] <= start_bound and dts[0] > 0.9 * start_bound  # the start at its bound, in whole chunks
-    # the fitted iterate at its own, 6.7× larger (0.643 ms: the truth's bound, rounded down to 40-step chunks)
+    # the start at its bound, in simulate's step count (the power iteration is the host's: round-off)
+    assert dts[0] == pytest.approx(T_END / math.ceil(T_END / start_bound - 1e-9), rel=1e-12)
+    # the fitted iterate at its own, ~7× larger (the truth's bound)
     assert dts[fit.info["best_step"]] > 5 * dts[0]
     assert fit.info["compilations"] == 1  # compiled once, for the start's 1,600 steps
     # data at dt = 0.72 ms, the fit's runs at 0.64: measured -0.04 % after 30 iterations (-0.19 % with the

@@ -3,6 +3,7 @@ Levenberg–Marquardt from 10× off on the calibration column, interval coverage
 the CLI's report, and bad input refused."""
 
 import json
+import math
 
 import jax
 import jax.numpy as jnp
@@ -116,7 +117,8 @@ def test_levenberg_marquardt_runs_each_iterate_at_its_own_time_step():
     dts = fit.info["dt_history"]
     assert len(dts) == len(fit.loss_history) == len(fit.param_history["k"]) >= 3  # every accepted iterate
     bound = time_step(scene, [start], {})
-    assert 0.9 * bound < dts[0] <= bound  # whole chunks of √1,585 steps: at most 1 chunk in 40 below
+    t_end = fit.info["t_end"]  # the start at its bound, in simulate's step count (round-off: host power iteration)
+    assert dts[0] == pytest.approx(t_end / math.ceil(t_end / bound - 1e-9), rel=1e-12)
     assert dts[-1] > 5 * dts[0] and fit.info["compilations"] == 1
     needed = _steps_needed(scene, true, {"t_end": fit.info["t_end"]}, 0.8)  # steps at 0.8 × a run's bound
     for k, dt in zip(fit.param_history["k"], dts):  # no accepted run above its own bound

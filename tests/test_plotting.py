@@ -90,8 +90,8 @@ def test_the_reported_nodal_pw_is_the_projected_field_linear_in_the_interior_and
 
 def test_reading_from_the_points_is_exact_for_quadratic_fields_on_any_layout():
     # point_field_weights fits a quadratic through the nearest points: a field quadratic in x and y is read
-    # exactly at random positions of a wide column, and on one two points wide (x² cannot be told from the
-    # constant there: left out, so a field quadratic in depth and linear across is still exact), round-off
+    # exactly at random positions of a wide column, and on one two points wide (x² cannot be told from 1 and x
+    # there: left out, so a field quadratic in depth and linear across is still exact), round-off
     from otmjax.step import point_field_weights
 
     params = otmjax.Params()
@@ -115,3 +115,19 @@ def test_an_unknown_reading_is_refused_with_the_valid_ones():
         otmjax.simulate(dataclasses.replace(scene, probe_reading="nodes"), params, t_end=1e-4)
     with pytest.raises(ValueError, match=r"read = 'nodes'"):
         field_profile(scene, params, {"points_pw": np.zeros(scene.n_points)}, 5, read="nodes")
+
+
+def test_probes_reading_the_points_record_what_the_profile_reads_from_them():
+    import dataclasses
+
+    params = otmjax.Params()
+    scene = scenes.column(params, height=2.0, spacing=0.25, name="t", probe_depths=(0.25, 0.5, 1.0))
+    scene = dataclasses.replace(scene, probe_reading="points")
+    dt = 0.8 * otmjax.critical_time_step(scene, params)
+    res = otmjax.simulate(scene, params, t_end=40 * dt, dt=dt)
+    _, pw = field_profile(scene, params, res.snapshots[-1], [0.25, 0.5, 1.0])  # the scene's reading
+    probes = [float(res.probes[f"z={z:g}"]["pw"][-1]) for z in (0.25, 0.5, 1.0)]
+    np.testing.assert_allclose(pw, probes, rtol=1e-12)  # the same weights, the same points' pw: round-off
+    # and it is not the field's reading (the run rings: the mode is in the coefficients)
+    _, field = field_profile(scene, params, res.snapshots[-1], [0.25, 0.5, 1.0], read="field")
+    assert np.abs(field - pw).max() > 1e-6 * np.abs(pw).max()
