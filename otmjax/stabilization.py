@@ -57,7 +57,7 @@ Each strategy changes two coefficients of the discrete mass balance, with Î± = Ï
   (``Scene.probe_reading = "points"``, ``step.point_field_weights``), where the mode is zero: 0.041 / 0.39 Pa
   unstabilized, and the strip footing's probe A 2.276 MPa against h/4's 2.257 (as the field 1.067; adaptive
   2.300). But on a triangle mesh of the footing (one point per triangle) the unstabilized field is wrong at
-  the points themselves: probe A 1.980 MPa read from them against the box's 2.277, where ``adaptive`` gives
+  the points themselves: probe A 1.979 MPa read from them against the box's 2.276, where ``adaptive`` gives
   2.294 / 2.300; so an unstabilized default stays refused (session 16).
 - ``local-linear`` (ours, for comparison): ``local`` with the gradient projected on linear fields per
   support (``linear_local_flux``) instead of constants: zero on any quadratic pw, at boundaries too, so a

@@ -65,6 +65,7 @@ class Model(eqx.Module):
             return NodeStencil(s.nbr, s.mask, s.N, s.dN, self.scene.n_nodes, s.by_node)
         return Stencil(s.nbr, s.mask, s.N, s.dN, self.scene.n_nodes)
 
+
 READINGS = ("field", "points")  # Scene.probe_reading
 
 
