@@ -260,8 +260,9 @@ def _bounded_run(integrator, model, params, state, dt_cap, n, block, dt_factor, 
 
     def chunk(p, s0):
         def body(s, k):  # a step past the run's end keeps the state: the run takes ``steps`` steps, not blocks
-            new = _one_step(integrator, model, p, s, s0, dt)
-            new = jax.tree_util.tree_map(lambda a, b: jnp.where(s.step - state.step < steps, a, b), new, s)
+            # (a branch, not a select over the state: the select cost 1.5x a step on a 640-point column)
+            new = jax.lax.cond(s.step - state.step < steps, lambda s: _one_step(integrator, model, p, s, s0, dt),
+                               lambda s: s, s)
             rec = record(model, p, new, save)
             return new, (s0.t + (k + 1).astype(s0.t.dtype) * dt, *rec[1:])  # the step's clock, as _clock's
 
