@@ -358,7 +358,8 @@ def _descend(compile_iterate, coords, optimizer, steps, tol, kwargs, scene, para
 
 
 def _steps_needed(scene, params, kwargs, factor):
-    """``params -> steps`` a run at dt_factor × its bound needs (``adjoint.Bounded``'s choice, on the host): the model and first state built once (only k and τ0 move the bound here)."""
+    """``params -> steps`` a run at dt_factor × its bound needs (``adjoint.Bounded``'s choice, on the host):
+    the model and first state built once (only k and τ0 move the bound here)."""
     from .step import build_model, initial_state
 
     model = build_model(scene, params, run_stabilization(scene, kwargs))
