@@ -4,12 +4,14 @@ forward run.
 Run ``python -m benchmarks.bench_adjoint``; writes benchmarks/results/adjoint.json and adjoint.png.
 
 Column: 2 m × 0.5 m at 0.25 m spacing (27 nodes, 16 material points, K = the scene's neighbour capacity),
-the D.1 set with Kw = 1e7 Pa, dt ≈ 1.0e-3 s (0.8 × CFL), LME re-mapped every step, leapfrog + projection.
-Loss: Σ_t Σ_probes pw(t)² at three probes; gradient with respect to (k, τ0), eagerly through ``simulate``'s
+the D.1 set with Kw = 1e7 Pa, dt ≈ 1.0e-3 s (0.8 × CFL), LME re-mapped every step, leapfrog + the default
+stabilization. Loss: Σ_t Σ_probes pw(t)² at three probes; gradient with respect to (k, τ0), eagerly through ``simulate``'s
 host loop of jitted chunks (2000 steps per chunk for the forward run and plain reverse mode, √n for
 ``Checkpointed()``). Each (mode, steps) runs in a fresh subprocess; its peak memory is the process's peak
 resident set (VmHWM), and the baseline is the resident set after imports and scene set-up. "first" is
 the first call (tracing, compiling, running); "again" a second call of the same function (running only).
+"ratios": the forward run and the checkpointed gradient alternated three times in one process, on this
+column (10⁵ steps) and on the same column at 0.05 m (400 points, 2,000 steps).
 """
 
 from __future__ import annotations
@@ -23,6 +25,10 @@ from benchmarks.harness import RESULTS, load_average, parser, stopwatch, write_r
 
 RUNS = [("forward", n) for n in (10**3, 10**4, 10**5)] + [("checkpointed", n) for n in (10**3, 10**4, 10**5)] \
     + [("plain", n) for n in (10**3, 3 * 10**3, 10**4)]
+# Reverse over forward in one process, the two alternated (the machine's speed drifts between processes by
+# up to 2x, which made the ratio of separate runs 3.7-6.8x): (column spacing [m], steps). 0.25 m is the
+# column above (16 points), 0.05 m the same column with 400 points.
+RATIOS = [(0.25, 10**5), (0.05, 2000)]
 
 
 def _rss_mb(key: str) -> float:
@@ -30,6 +36,51 @@ def _rss_mb(key: str) -> float:
         if line.startswith(key + ":"):
             return int(line.split()[1]) / 1024.0
     raise KeyError(key)
+
+
+def _problem(n_steps: int, spacing: float = 0.25, adjoint=None):
+    """(scene, loss, x): the column, the loss Σ pw² at its probes over ``n_steps`` steps, and (k, τ0)."""
+    import jax.numpy as jnp
+
+    import otmjax
+    from otmjax import scenes
+    from otmjax.loads import Ramp
+    from otmjax.scenes.column import terzaghi_params
+    from otmjax.sweep import time_step
+
+    params = terzaghi_params().replace(Kw=1e7)
+    scene = scenes.column(params, height=2.0, width=0.5, spacing=spacing, probe_depths=(0.5, 1.0, 2.0),
+                          load_history=Ramp(0.05), name="adjoint-column", remap_every=1)  # as measured
+    dt = time_step(scene, [params], {})
+
+    def loss(x):
+        res = otmjax.simulate(scene, params.replace(k=x[0], tau0=x[1]), t_end=n_steps * dt, dt=dt,
+                              adjoint=adjoint, snapshot_times=())
+        return sum(jnp.sum(rec["pw"] ** 2) for rec in res.probes.values())
+
+    return scene, dt, loss, jnp.array([float(params.k), float(params.tau0)])
+
+
+def child_ratio(spacing: float, n_steps: int, rounds: int = 3) -> dict:
+    """Forward run and checkpointed gradient of the same loss, each compiled, then alternated ``rounds``
+    times in this process: the ratio of the best of each (and of each pair)."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import otmjax
+
+    scene, dt, loss, x = _problem(n_steps, spacing, otmjax.Checkpointed())
+    grad = jax.grad(loss)
+    jax.block_until_ready((loss(x), grad(x)))  # compile both
+    forward, reverse = [], []
+    for _ in range(rounds):
+        for fn, times in ((loss, forward), (grad, reverse)):
+            clock = stopwatch()
+            jax.block_until_ready(fn(x))
+            times.append(clock())
+    return {"mode": "ratio", "spacing": spacing, "steps": n_steps, "points": scene.n_points, "dt": dt,
+            "forward_s": forward, "reverse_s": reverse, "ratio_best": min(reverse) / min(forward),
+            "ratio_pairs": [r / f for f, r in zip(forward, reverse)]}
 
 
 def child(mode: str, n_steps: int) -> dict:
@@ -40,24 +91,10 @@ def child(mode: str, n_steps: int) -> dict:
     import jax.numpy as jnp
 
     import otmjax
-    from otmjax import scenes
-    from otmjax.loads import Ramp
-    from otmjax.scenes.column import terzaghi_params
-    from otmjax.sweep import time_step
 
-    params = terzaghi_params().replace(Kw=1e7)
-    scene = scenes.column(params, height=2.0, width=0.5, spacing=0.25, probe_depths=(0.5, 1.0, 2.0),
-                          load_history=Ramp(0.05), name="adjoint-column", remap_every=1)  # as measured
-    dt = time_step(scene, [params], {})
     adjoint = otmjax.Checkpointed() if mode == "checkpointed" else otmjax.Plain()
-
-    def loss(x):
-        res = otmjax.simulate(scene, params.replace(k=x[0], tau0=x[1]), t_end=n_steps * dt, dt=dt,
-                              adjoint=adjoint, snapshot_times=())
-        return sum(jnp.sum(rec["pw"] ** 2) for rec in res.probes.values())
-
+    scene, dt, loss, x = _problem(n_steps, adjoint=adjoint)
     fn = loss if mode == "forward" else jax.grad(loss)
-    x = jnp.array([float(params.k), float(params.tau0)])
     baseline = _rss_mb("VmRSS")
     times = []
     for _ in range(2):  # first call (trace, compile, run) and a second one: not a median
@@ -83,8 +120,21 @@ def main():
         print(f"{mode:>12} {n:>7} steps: first {row['first_s']:7.1f} s, again {row['again_s']:7.2f} s "
               f"({row['us_per_step']:6.0f} µs/step), peak RSS {row['peak_rss_mb']:7.0f} MB "
               f"(baseline {row['baseline_rss_mb']:.0f}), load {load:.1f}", flush=True)
+    ratios = []
+    for spacing, n in RATIOS:
+        proc = subprocess.run([sys.executable, "-m", "benchmarks.bench_adjoint", "ratio", str(n), "--spacing",
+                               str(spacing)], capture_output=True, text=True, check=False,
+                              cwd=pathlib.Path(__file__).parent.parent)
+        if proc.returncode != 0:
+            print(proc.stderr[-2000:], file=sys.stderr)
+            raise SystemExit(f"ratio {spacing} {n} failed")
+        row = json.loads(proc.stdout.strip().splitlines()[-1])
+        ratios.append(row)
+        print(f"{row['points']:>5} points, {n} steps: forward {min(row['forward_s']):.2f} s, checkpointed reverse "
+              f"{min(row['reverse_s']):.2f} s, best/best {row['ratio_best']:.2f}x, pairs "
+              + ", ".join(f"{r:.2f}" for r in row["ratio_pairs"]), flush=True)
     # x64: the children's (this process only spawns them)
-    write_results("adjoint", {"machine": {"x64": True}, "rows": rows, "notes": __doc__})
+    write_results("adjoint", {"machine": {"x64": True}, "rows": rows, "ratios": ratios, "notes": __doc__})
     _plot(rows)
 
 
@@ -112,11 +162,14 @@ def _plot(rows):
 
 if __name__ == "__main__":
     ap = parser(__doc__)
-    ap.add_argument("mode", nargs="?", choices=sorted({m for m, _ in RUNS}),
+    ap.add_argument("mode", nargs="?", choices=sorted({m for m, _ in RUNS} | {"ratio"}),
                     help="child process: one measurement, printed as a JSON line (no arguments: every run)")
     ap.add_argument("steps", nargs="?", type=int, help="child process: number of steps")
+    ap.add_argument("--spacing", type=float, default=0.25, help="child process 'ratio': the column's spacing [m]")
     args = ap.parse_args()
-    if args.mode is not None and args.steps is not None:
+    if args.mode == "ratio" and args.steps is not None:
+        print(json.dumps(child_ratio(args.spacing, args.steps)))
+    elif args.mode is not None and args.steps is not None:
         print(json.dumps(child(args.mode, args.steps)))  # the child's answer to its parent, on stdout
     elif args.mode is None and args.steps is None:
         main()
