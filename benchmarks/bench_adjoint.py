@@ -5,11 +5,11 @@ Run ``python -m benchmarks.bench_adjoint``; writes benchmarks/results/adjoint.js
 
 Column: 2 m × 0.5 m at 0.25 m spacing (27 nodes, 16 material points, K = the scene's neighbour capacity),
 the D.1 set with Kw = 1e7 Pa, dt ≈ 1.0e-3 s (0.8 × CFL), LME re-mapped every step, leapfrog + the default
-stabilization. Loss: Σ_t Σ_probes pw(t)² at three probes; gradient with respect to (k, τ0), eagerly through ``simulate``'s
-host loop of jitted chunks (2000 steps per chunk for the forward run and plain reverse mode, √n for
-``Checkpointed()``). Each (mode, steps) runs in a fresh subprocess; its peak memory is the process's peak
-resident set (VmHWM), and the baseline is the resident set after imports and scene set-up. "first" is
-the first call (tracing, compiling, running); "again" a second call of the same function (running only).
+stabilization. Loss: Σ_t Σ_probes pw(t)² at three probes; gradient with respect to (k, τ0), eagerly through
+``simulate``'s host loop of jitted chunks (2000 steps per chunk for the forward run and plain reverse mode,
+√n for ``Checkpointed()``). Each (mode, steps) runs in a fresh subprocess; its peak memory is the process's
+peak resident set (VmHWM), and the baseline is the resident set after imports and scene set-up. "first"
+is the first call (tracing, compiling, running); "again" a second call of the same function (running only).
 "ratios": the forward run and the checkpointed gradient alternated three times in one process, on this
 column (10⁵ steps) and on the same column at 0.05 m (400 points, 2,000 steps).
 """
@@ -39,7 +39,7 @@ def _rss_mb(key: str) -> float:
 
 
 def _problem(n_steps: int, spacing: float = 0.25, adjoint=None):
-    """(scene, loss, x): the column, the loss Σ pw² at its probes over ``n_steps`` steps, and (k, τ0)."""
+    """(scene, dt, loss, x): the column, its dt, the loss Σ pw² at its probes over ``n_steps`` steps, (k, τ0)."""
     import jax.numpy as jnp
 
     import otmjax
