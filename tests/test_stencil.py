@@ -330,3 +330,24 @@ def test_lagged_consistency_sweep_matches_sweep_then_apply(monkeypatch):
     assert scale > 0
     assert float(jnp.abs(fast.pw - plain.pw).max()) <= 1e-4 * scale
     assert miss_fast < 1.1 * miss_plain and miss_plain < 5e-5
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_row_sums_derivatives_are_the_plain_sums_exactly_even_at_a_non_finite_primal(dtype):
+    # kernels.row_sums' tangent divides by a one XLA cannot fold (a fusion guard for reverse mode): the
+    # derivatives must be exactly those of jnp.sum (reference: the plain sum, bit for bit: x / 1 is exact), in
+    # both precisions, and stay finite where the primal's first entry is not (a one built as 1 + 0·x[0, 0]
+    # would make every tangent NaN there: 0·inf).
+    rng = np.random.default_rng(3)
+    a, b = (jnp.asarray(rng.standard_normal((7, 5)), dtype) for _ in range(2))
+    ta, tb = (jnp.asarray(rng.standard_normal((7, 5)), dtype) for _ in range(2))
+    for x in (a, a.at[0, 0].set(jnp.inf), a.at[0, 0].set(jnp.nan)):
+        _, tangents = jax.jvp(lambda x, y: kernels.row_sums(x, y), (x, b), (ta, tb))
+        for got, t in zip(tangents, (ta, tb), strict=True):
+            assert np.array_equal(np.asarray(jax.jit(lambda t: jnp.sum(t, axis=1))(t)), np.asarray(got))
+        _, (single,) = jax.jvp(lambda x: kernels.row_sums(x), (x,), (ta,))  # the path that sums two halves
+        assert np.isfinite(np.asarray(single)).all()
+        np.testing.assert_allclose(np.asarray(single), np.asarray(jnp.sum(ta, axis=1)), rtol=8 * jnp.finfo(dtype).eps)
+    w = jnp.asarray(rng.standard_normal(7), dtype)
+    grad = jax.jit(jax.grad(lambda x: jnp.sum(w * kernels.row_sums(x * x, x)[0])))(a)
+    assert np.array_equal(np.asarray(grad), np.asarray(jax.jit(jax.grad(lambda x: jnp.sum(w * jnp.sum(x * x, 1))))(a)))
