@@ -56,9 +56,10 @@ def _row_sums_jvp(primals, tangents):
     # "expensive", which XLA CPU does not fuse into a consumer that reuses its elements: reverse mode
     # broadcasts these sums' cotangents over the K slots, and into that broadcast XLA had fused the chains
     # accumulating them (~40 adds of (P, d, d) cotangents per point) once per slot and column. The
-    # 400-point column's step vjp 4.6 -> 3.4 ms on one core (that chain 1.6 ms -> 0.07 ms); reverse mode
-    # over a run 5.3-6.6x -> 3.9-4.6x a forward run (16 points: 4.1-4.2x -> 3.2-3.4x). Exactly 1.
-    one = 1.0 + 0.0 * jnp.isnan(primals[0][0, 0]).astype(primals[0].dtype)
+    # 400-point column's step vjp 4.6 -> 3.4 ms on one core (that chain 1.6 ms -> 0.07 ms; whole runs:
+    # benchmarks/bench_adjoint.py). Exactly 1, whatever x[0, 0] is.
+    x = primals[0]
+    one = 1.0 + 0.0 * jnp.isnan(x[0, 0]).astype(x.dtype) if x.size else 1.0  # (an empty table: no fusion)
     return row_sums(*primals), tuple(jnp.sum(t, axis=1) / one for t in tangents)
 
 

@@ -351,3 +351,6 @@ def test_row_sums_derivatives_are_the_plain_sums_exactly_even_at_a_non_finite_pr
     w = jnp.asarray(rng.standard_normal(7), dtype)
     grad = jax.jit(jax.grad(lambda x: jnp.sum(w * kernels.row_sums(x * x, x)[0])))(a)
     assert np.array_equal(np.asarray(grad), np.asarray(jax.jit(jax.grad(lambda x: jnp.sum(w * jnp.sum(x * x, 1))))(a)))
+    # an empty table (no points): zero derivatives, as jnp.sum's, not an index error
+    empty = jax.grad(lambda x: jnp.sum(kernels.row_sums(x)[0]))(jnp.zeros((0, 3), dtype))
+    assert empty.shape == (0, 3)
