@@ -10,8 +10,9 @@ stabilization. Loss: Σ_t Σ_probes pw(t)² at three probes; gradient with respe
 √n for ``Checkpointed()``). Each (mode, steps) runs in a fresh subprocess; its peak memory is the process's
 peak resident set (VmHWM), and the baseline is the resident set after imports and scene set-up. "first"
 is the first call (tracing, compiling, running); "again" a second call of the same function (running only).
-"ratios": the forward run and the checkpointed gradient alternated three times in one process, on this
-column (10⁵ steps) and on the same column at 0.05 m (400 points, 2,000 steps).
+"ratios": the forward run (``Plain()``, as the forward rows) and the checkpointed gradient alternated three
+times in one process, on this column (10⁵ steps) and on the same column at 0.05 m (400 points, 2,000 steps);
+``--only-ratios`` re-runs just those.
 """
 
 from __future__ import annotations
@@ -69,8 +70,10 @@ def child_ratio(spacing: float, n_steps: int, rounds: int = 3) -> dict:
     jax.config.update("jax_enable_x64", True)
     import otmjax
 
-    scene, dt, loss, x = _problem(n_steps, spacing, otmjax.Checkpointed())
-    grad = jax.grad(loss)
+    # the forward run as users run it (Plain: the host loop's 2,000-step chunks; Checkpointed outside reverse
+    # mode runs √n-step chunks, 1.4x slower at 2·10⁴ steps)
+    scene, dt, loss, x = _problem(n_steps, spacing, otmjax.Plain())
+    grad = jax.grad(_problem(n_steps, spacing, otmjax.Checkpointed())[2])
     jax.block_until_ready((loss(x), grad(x)))  # compile both
     forward, reverse = [], []
     for _ in range(rounds):
@@ -106,7 +109,30 @@ def child(mode: str, n_steps: int) -> dict:
             "nodes": scene.n_nodes, "points": scene.n_points, "dt": dt, "value": [float(v) for v in jnp.ravel(out)]}
 
 
-def main():
+def ratios():
+    """The ``RATIOS`` children: each (spacing, steps) in a fresh process."""
+    out = []
+    for spacing, n in RATIOS:
+        proc = subprocess.run([sys.executable, "-m", "benchmarks.bench_adjoint", "ratio", str(n), "--spacing",
+                               str(spacing)], capture_output=True, text=True, check=False,
+                              cwd=pathlib.Path(__file__).parent.parent)
+        if proc.returncode != 0:
+            print(proc.stderr[-2000:], file=sys.stderr)
+            raise SystemExit(f"ratio {spacing} {n} failed")
+        row = json.loads(proc.stdout.strip().splitlines()[-1])
+        out.append(row)
+        print(f"{row['points']:>5} points, {n} steps: forward {min(row['forward_s']):.2f} s, checkpointed reverse "
+              f"{min(row['reverse_s']):.2f} s, best/best {row['ratio_best']:.2f}x, pairs "
+              + ", ".join(f"{r:.2f}" for r in row["ratio_pairs"]), flush=True)
+    return out
+
+
+def main(only_ratios: bool = False):
+    if only_ratios:  # the rows kept from the last full run
+        previous = json.loads((RESULTS / "adjoint.json").read_text())
+        write_results("adjoint", {"machine": {"x64": True}, "rows": previous["rows"], "ratios": ratios(),
+                                  "notes": __doc__})
+        return
     rows = []
     for mode, n in RUNS:
         load = load_average()[0]
@@ -120,21 +146,8 @@ def main():
         print(f"{mode:>12} {n:>7} steps: first {row['first_s']:7.1f} s, again {row['again_s']:7.2f} s "
               f"({row['us_per_step']:6.0f} µs/step), peak RSS {row['peak_rss_mb']:7.0f} MB "
               f"(baseline {row['baseline_rss_mb']:.0f}), load {load:.1f}", flush=True)
-    ratios = []
-    for spacing, n in RATIOS:
-        proc = subprocess.run([sys.executable, "-m", "benchmarks.bench_adjoint", "ratio", str(n), "--spacing",
-                               str(spacing)], capture_output=True, text=True, check=False,
-                              cwd=pathlib.Path(__file__).parent.parent)
-        if proc.returncode != 0:
-            print(proc.stderr[-2000:], file=sys.stderr)
-            raise SystemExit(f"ratio {spacing} {n} failed")
-        row = json.loads(proc.stdout.strip().splitlines()[-1])
-        ratios.append(row)
-        print(f"{row['points']:>5} points, {n} steps: forward {min(row['forward_s']):.2f} s, checkpointed reverse "
-              f"{min(row['reverse_s']):.2f} s, best/best {row['ratio_best']:.2f}x, pairs "
-              + ", ".join(f"{r:.2f}" for r in row["ratio_pairs"]), flush=True)
     # x64: the children's (this process only spawns them)
-    write_results("adjoint", {"machine": {"x64": True}, "rows": rows, "ratios": ratios, "notes": __doc__})
+    write_results("adjoint", {"machine": {"x64": True}, "rows": rows, "ratios": ratios(), "notes": __doc__})
     _plot(rows)
 
 
@@ -165,13 +178,17 @@ if __name__ == "__main__":
     ap.add_argument("mode", nargs="?", choices=sorted({m for m, _ in RUNS} | {"ratio"}),
                     help="child process: one measurement, printed as a JSON line (no arguments: every run)")
     ap.add_argument("steps", nargs="?", type=int, help="child process: number of steps")
-    ap.add_argument("--spacing", type=float, default=0.25, help="child process 'ratio': the column's spacing [m]")
+    ap.add_argument("--spacing", type=float, help="child process 'ratio': the column's spacing [m] (0.25)")
+    ap.add_argument("--only-ratios", action="store_true",
+                    help="run only the alternated ratios, keeping the other rows of results/adjoint.json")
     args = ap.parse_args()
+    if args.spacing is not None and args.mode != "ratio":
+        ap.error("--spacing is for the child process 'ratio'")
     if args.mode == "ratio" and args.steps is not None:
-        print(json.dumps(child_ratio(args.spacing, args.steps)))
+        print(json.dumps(child_ratio(args.spacing or 0.25, args.steps)))
     elif args.mode is not None and args.steps is not None:
         print(json.dumps(child(args.mode, args.steps)))  # the child's answer to its parent, on stdout
     elif args.mode is None and args.steps is None:
-        main()
+        main(args.only_ratios)
     else:
         ap.error("a child measurement needs both mode and steps")
