@@ -347,7 +347,9 @@ def test_row_sums_derivatives_are_the_plain_sums_exactly_even_at_a_non_finite_pr
             assert np.array_equal(np.asarray(jax.jit(lambda t: jnp.sum(t, axis=1))(t)), np.asarray(got))
         _, (single,) = jax.jvp(lambda x: kernels.row_sums(x), (x,), (ta,))  # the path that sums two halves
         assert np.isfinite(np.asarray(single)).all()
-        np.testing.assert_allclose(np.asarray(single), np.asarray(jnp.sum(ta, axis=1)), rtol=8 * jnp.finfo(dtype).eps)
+        eps = float(jnp.finfo(dtype).eps)  # another summation order: a few ulps of the sum of magnitudes
+        np.testing.assert_allclose(np.asarray(single), np.asarray(jnp.sum(ta, axis=1)), rtol=0,
+                                   atol=8 * eps * float(jnp.abs(ta).sum(axis=1).max()))
     w = jnp.asarray(rng.standard_normal(7), dtype)
     grad = jax.jit(jax.grad(lambda x: jnp.sum(w * kernels.row_sums(x * x, x)[0])))(a)
     assert np.array_equal(np.asarray(grad), np.asarray(jax.jit(jax.grad(lambda x: jnp.sum(w * jnp.sum(x * x, 1))))(a)))
