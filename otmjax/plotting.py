@@ -29,11 +29,9 @@ def field_profile(scene, params, snapshot, depth=201, read=None):
     (default the scene's ``probe_reading``): "field", Σ N_a pw_a; "points", a quadratic fit through the
     nearest material points (``step.point_field_weights``), without the equal-order mode."""
     from .stabilization import get
-    from .step import READINGS, build_model, field_weights, point_field_weights
+    from .step import build_model, check_reading, field_weights, point_field_weights
 
-    read = read or scene.probe_reading
-    if read not in READINGS:
-        raise ValueError(f"read = {read!r}: valid readings are {list(READINGS)}")
+    read = check_reading(read or scene.probe_reading, "read")
     x0 = scene.profile_x if scene.profile_x is not None else float(np.median(scene.nodes[:, 0]))
     top, bottom = scene.nodes[:, 1].max(), scene.nodes[:, 1].min()
     depth = np.linspace(0.0, top - bottom, depth) if np.ndim(depth) == 0 else np.asarray(depth, float)

@@ -146,7 +146,14 @@ class Scene(eqx.Module):
 
 # Scene fields added after state files were first written: left out of the fingerprint when unused
 _ADDED_SCENE_FIELDS = ("regions", "point_region", "region_materials", "plates", "loads", "load_tractions",
-                       "motions", "supports")
+                       "motions", "supports", "probe_reading")
+
+
+def _at_default(fld, value) -> bool:
+    """An added field left at its default (None, empty, or the declared default): not hashed."""
+    if value is None or isinstance(value, np.ndarray):
+        return value is None
+    return not value or value == fld.default
 
 
 def fingerprint(scene) -> str:
@@ -158,9 +165,7 @@ def fingerprint(scene) -> str:
         if fld.name in ("t_end", "snapshot_times"):  # when a run ends and what it saves: not the problem
             continue
         value = getattr(scene, fld.name)
-        if fld.name in _ADDED_SCENE_FIELDS and (value is None or (not isinstance(value, np.ndarray) and not value)):  # at its default: fingerprints of older files hold
-            continue
-        if fld.name == "probe_reading" and value == "field":  # its default, as above
+        if fld.name in _ADDED_SCENE_FIELDS and _at_default(fld, value):  # fingerprints of older files hold
             continue
         digest.update(fld.name.encode())
         if fld.name == "plates":  # static, but their nodes are arrays (a repr abbreviates them)

@@ -69,6 +69,13 @@ class Model(eqx.Module):
 READINGS = ("field", "points")  # Scene.probe_reading
 
 
+def check_reading(read, name="probe_reading") -> str:
+    """``read`` if it is one of ``READINGS``, else a ValueError naming ``name``, the value and the valid ones."""
+    if read not in READINGS:
+        raise ValueError(f"{name} = {read!r}: valid readings are {list(READINGS)}")
+    return read
+
+
 def build_model(scene: Scene, params: Params, stabilization: Stabilization) -> Model:
     """Derive the static neighbour grid (sized from the initial layout) and the probe weights.
 
@@ -95,8 +102,7 @@ def build_model(scene: Scene, params: Params, stabilization: Stabilization) -> M
         width = int(np.bincount(listed, minlength=scene.n_nodes).max())
     grid = CellGrid.build(scene.nodes, float(radius.max()), capacity=capacity)
     probe_N, probe_nbr = field_weights(scene, params, grid, [p for _, p in scene.probes])
-    if scene.probe_reading not in READINGS:
-        raise ValueError(f"probe_reading = {scene.probe_reading!r}: valid readings are {list(READINGS)}")
+    check_reading(scene.probe_reading)
     probe_W = probe_points = None
     if scene.probe_reading == "points":
         probe_W, probe_points = (jnp.asarray(a) for a in point_field_weights(scene, [p for _, p in scene.probes]))
