@@ -17,6 +17,7 @@ times in one process, on this column (10⁵ steps) and on the same column at 0.0
 
 from __future__ import annotations
 
+import functools
 import json
 import pathlib
 import subprocess
@@ -39,8 +40,9 @@ def _rss_mb(key: str) -> float:
     raise KeyError(key)
 
 
-def _problem(n_steps: int, spacing: float = 0.25, adjoint=None):
-    """(scene, dt, loss, x): the column, its dt, the loss Σ pw² at its probes over ``n_steps`` steps, (k, τ0)."""
+def _problem(n_steps: int, spacing: float = 0.25):
+    """(scene, dt, loss, x): the column, its dt, ``loss(x, adjoint)`` = Σ pw² at its probes over ``n_steps``
+    steps, and x = (k, τ0)."""
     import jax.numpy as jnp
 
     import otmjax
@@ -54,7 +56,7 @@ def _problem(n_steps: int, spacing: float = 0.25, adjoint=None):
                           load_history=Ramp(0.05), name="adjoint-column", remap_every=1)  # as measured
     dt = time_step(scene, [params], {})
 
-    def loss(x):
+    def loss(x, adjoint):
         res = otmjax.simulate(scene, params.replace(k=x[0], tau0=x[1]), t_end=n_steps * dt, dt=dt,
                               adjoint=adjoint, snapshot_times=())
         return sum(jnp.sum(rec["pw"] ** 2) for rec in res.probes.values())
@@ -72,8 +74,9 @@ def child_ratio(spacing: float, n_steps: int, rounds: int = 3) -> dict:
 
     # the forward run as users run it (Plain: the host loop's 2,000-step chunks; Checkpointed outside reverse
     # mode runs √n-step chunks, 1.4x slower at 2·10⁴ steps)
-    scene, dt, loss, x = _problem(n_steps, spacing, otmjax.Plain())
-    grad = jax.grad(_problem(n_steps, spacing, otmjax.Checkpointed())[2])
+    scene, dt, loss_with, x = _problem(n_steps, spacing)
+    loss = functools.partial(loss_with, adjoint=otmjax.Plain())
+    grad = jax.grad(functools.partial(loss_with, adjoint=otmjax.Checkpointed()))
     jax.block_until_ready((loss(x), grad(x)))  # compile both
     forward, reverse = [], []
     for _ in range(rounds):
@@ -96,7 +99,8 @@ def child(mode: str, n_steps: int) -> dict:
     import otmjax
 
     adjoint = otmjax.Checkpointed() if mode == "checkpointed" else otmjax.Plain()
-    scene, dt, loss, x = _problem(n_steps, adjoint=adjoint)
+    scene, dt, loss, x = _problem(n_steps)
+    loss = functools.partial(loss, adjoint=adjoint)
     fn = loss if mode == "forward" else jax.grad(loss)
     baseline = _rss_mb("VmRSS")
     times = []
