@@ -53,7 +53,9 @@ class Scene(eqx.Module):
     prescribed: np.ndarray | None = None
     boundary: np.ndarray | None = None  # (Nn, d) ∮ N_a n dΓ per node; enables consistent integration
     gravity: bool = eqx.field(static=True, default=False)
-    probes: tuple = eqx.field(static=True, default=())  # ((name, (x, y)), ...) in the initial configuration
+    # ((name, (x, y)), ...) in the initial configuration; positions as floats (numpy scalars from a user's depths
+    # would make equinox warn of arrays set static)
+    probes: tuple = eqx.field(static=True, default=(), converter=lambda v: tuple(_probe(*p) for p in v))
     snapshot_times: tuple = eqx.field(static=True, default=())
     t_end: float = eqx.field(static=True, default=1.0)
     remap_every: int = eqx.field(static=True, default=1)  # LME re-map cadence in steps; 0 = never
@@ -101,11 +103,16 @@ class Scene(eqx.Module):
         if self.remap_every < 0 or self.neighbor_every < 0:
             raise ValueError("remap_every and neighbor_every must be >= 0 (0 means never)")
         lo, hi = self.nodes.min(axis=0), self.nodes.max(axis=0)
-        for name, pos in self.probes:
-            pos = np.asarray(pos, dtype=float)
-            if pos.shape != (d,) or np.any(pos < lo - 1e-9) or np.any(pos > hi + 1e-9):
+        for name, given in self.probes:
+            try:
+                pos = np.asarray(given, dtype=float)
+            except (TypeError, ValueError):
+                pos = None
+            if pos is None or pos.shape != (d,):
+                raise ValueError(f"probe {name!r} at {given!r}: a position is {d} coordinates")
+            if np.any(pos < lo - 1e-9) or np.any(pos > hi + 1e-9):
                 raise ValueError(
-                    f"probe {name!r} at {tuple(pos)} lies outside the domain [{lo.tolist()}, {hi.tolist()}]"
+                    f"probe {name!r} at {tuple(pos.tolist())} lies outside the domain [{lo.tolist()}, {hi.tolist()}]"
                 )
 
     def _check_regions(self, p: int) -> None:
@@ -154,6 +161,15 @@ def _at_default(fld, value) -> bool:
     if value is None or isinstance(value, np.ndarray):
         return value is None
     return not value or value == fld.default
+
+
+def _probe(name, pos):
+    """(name, position as a tuple of floats); a position that is not a 1-D list of numbers is kept for the
+    check in ``__check_init__`` to name."""
+    try:
+        return name, tuple(float(c) for c in pos)
+    except (TypeError, ValueError):
+        return name, pos
 
 
 def fingerprint(scene) -> str:

@@ -5,6 +5,7 @@ import sys
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 import otmjax
@@ -112,6 +113,19 @@ def test_probe_outside_the_domain():
     domain = r"\[\[0.0, 0.0\], \[1.0, 2.0\]\]"
     with pytest.raises(ValueError, match=rf"probe 'far' at .*5\.0.* lies outside the domain {domain}"):
         dataclasses.replace(scene, probes=(("far", (5.0, 0.5)),))
+
+
+def test_a_probe_without_a_position_is_refused_by_name_and_numpy_depths_are_plain_floats():
+    import warnings
+
+    scene, _ = column()
+    for bad in (1.0, "xy", (0.5, 0.5, 0.5)):
+        with pytest.raises(ValueError, match=r"probe 'p' at .*: a position is 2 coordinates"):
+            dataclasses.replace(scene, probes=(("p", bad),))
+    with warnings.catch_warnings():  # numpy scalars made equinox warn of a JAX array set static
+        warnings.simplefilter("error")
+        moved = dataclasses.replace(scene, probes=(("p", (np.float64(0.5), np.float32(1.0))),))
+    assert moved.probes == (("p", (0.5, 1.0)),) and all(type(c) is float for c in moved.probes[0][1])
 
 
 def test_unknown_scene_lists_the_valid_ones():
