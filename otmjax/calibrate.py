@@ -33,9 +33,11 @@ from .timestep import critical_time_step
 
 # Fields the CFL bound h/Vc depends on: fitting one needs a fixed dt (the bound would move under the fit).
 CFL_FIELDS = ("E", "nu", "n0", "rho_s", "rho_w", "Kw")
-# Adam's gradient by forward mode up to this many fitted fields (``gradient="auto"``): measured below
-# (benchmarks/calibration_dt.py) against reverse mode on the 16-point column.
-FORWARD_FIELDS = 4
+# Adam's gradient by forward mode up to this many fitted fields (``gradient="auto"``): a loss is one output, so
+# ``leastsquares.forward_mode``'s rule with n = 1. Measured (benchmarks/gradient_modes.py, 16-layer column, Adam's
+# iterations after compiling): 1 field 0.195 s forward against 0.86 reverse, 4 fields 0.58 against 0.80,
+# 16 fields 2.44 against 0.78.
+FORWARD_FIELDS = leastsquares.REVERSE_COST
 # Fields that fix static data of the run (the neighbour table is sized from gamma_lme): not fittable.
 STATIC_FIELDS = ("gamma_lme",)
 
@@ -202,8 +204,9 @@ def calibrate(
         gradient: how the gradient (Adam) or the Jacobian (least squares) is computed: "forward" (one
             forward-mode tangent per fitted field, memory independent of the run's length), "reverse"
             (reverse mode, checkpointed; least squares pays one backward pass per residual, batched), or
-            "auto" (default): forward for up to ``FORWARD_FIELDS`` fields (Adam), forward unless the fields
-            outnumber the residuals (least squares).
+            "auto" (default): by the measured cost (``leastsquares.forward_mode``: a backward pass costs ~4
+            tangents), forward for up to ``FORWARD_FIELDS`` = 4 fields (Adam) or up to 4 × the residuals
+            (least squares).
     Returns:
         ``CalibrationResult``.
     """
@@ -229,7 +232,7 @@ def calibrate(
                                 per_iterate=per_iterate, factor=factor)
     loss = loss or (lambda predicted, observed: probe_loss(predicted, observed, weights))
     optimizer = optimizer or default_optimizer()
-    forward = gradient == "forward" or (gradient == "auto" and len(fit) <= FORWARD_FIELDS)
+    forward = leastsquares.forward_mode(gradient, len(fit), 1)
 
     def compile_iterate(max_steps):
         """One compiled program: loss, gradient, optimizer step, projection. With ``max_steps`` (dt not

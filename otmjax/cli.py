@@ -290,7 +290,8 @@ def _add_calibrate_parser(sub):
                    help="Adam (optax) or least squares (optimistix), which also reports confidence intervals")
     c.add_argument("--gradient", default="auto", choices=["auto", "forward", "reverse"],
                    help="the gradient (Adam) or Jacobian (least squares) by forward or reverse mode (default auto: "
-                   "forward for few fields)")
+                   "forward up to 4 fields for Adam, up to 4 x the residuals for least squares: a backward pass costs ~4 "
+                   "tangents)")
     c.add_argument("--noise", action="append", default=[], metavar="SERIES=SIGMA",
                    help="the data's noise standard deviation of a series (least squares; default: estimated)")
     c.add_argument("--out", default=None, help="write the fitted values, histories (and confidence) to this JSON "

@@ -7,7 +7,7 @@ The residual of series s at its data times is r_s = √w_s (predicted − observ
 noise level the user gives (``noise``), else the series' scale × √n_s, so that Σ r² is ``probe_loss``.
 Coordinates are ``calibrate``'s: log(value) for positive fields, value / |start| for the others.
 
-The Jacobian (n residuals × p fields) is forward mode unless the fields outnumber the residuals: one run
+The Jacobian (n residuals × p fields) is forward mode unless p > ``REVERSE_COST`` × n (``forward_mode``): one run
 carrying p tangents (``streamed_jacobian``: memory independent of the run's length); else reverse mode (the
 run checkpointed, √T memory), n backward passes batched, whatever p is. It is materialized in the solver's
 state, where the confidence reads it at the optimum: no extra run.
@@ -125,6 +125,24 @@ _PROGRAMS: dict = {}  # compiled init and step programs, by problem: repeated fi
 GROWTH = 4  # a trial point asking for more than 4× the steps compiled is rejected, not compiled for
 
 HUBER = 1.345  # the Huber threshold in noise standard deviations (95 % efficiency for Gaussian noise)
+
+
+# What one backward pass (a residual's, or a loss's gradient) costs in forward-mode tangents: measured on a 16-layer
+# column (32 points, ~4,000 steps, benchmarks/gradient_modes.py): 16 tangents 2.1-2.6 s per evaluation, one
+# cotangent 0.60 s, four 2.15-2.23 s (so ~4 tangents each, the reverse/forward ratio of bench_adjoint). Forward
+# mode then wins below p = 4 n, reverse above: the count of fields against residuals alone (p > n) chose reverse for
+# 16 fields and 4 residuals, no faster than forward, and would pick it where it costs ~3x more (5 fields, 4 residuals).
+REVERSE_COST = 4
+
+
+def forward_mode(gradient: str, n_fields: int, n_outputs: int) -> bool:
+    """Whether derivatives of ``n_outputs`` outputs (residuals, or 1 for a loss) with respect to ``n_fields``
+    fields are taken in forward mode: ``gradient`` "forward" or "reverse" says so; "auto" picks the cheaper by
+    the measured cost, p tangents against ``REVERSE_COST`` × n backward passes (ties: forward, whose memory is
+    independent of the run's length)."""
+    if gradient == "auto":
+        return n_fields <= REVERSE_COST * n_outputs
+    return gradient == "forward"
 
 
 def huber(r, c: float = HUBER):
@@ -252,7 +270,7 @@ def check(method, noise, names, robust=None) -> None:
 def fit(scene, params, coords, observed, t_data, kwargs, *, weights, noise, method, steps, tol, level, robust=None,
         gradient="auto", per_iterate=False, factor=0.8):
     """``calibrate``'s least-squares path: (CalibrationResult fields) with ``confidence`` at the optimum.
-    ``gradient``: "forward", "reverse" or "auto" (forward unless the fields outnumber the residuals);
+    ``gradient``: "forward", "reverse" or "auto" (``forward_mode``: forward up to ``REVERSE_COST`` × the residuals' fields);
     ``per_iterate``: each iterate at ``factor`` × its own bound (dt not given), else at ``kwargs["dt"]``."""
     import time
 
@@ -261,10 +279,9 @@ def fit(scene, params, coords, observed, t_data, kwargs, *, weights, noise, meth
     names = tuple(observed)
     noise = dict(noise or {})
     check(method, noise, names, robust)
-    # forward mode costs a tangent per field, reverse mode a backward pass per residual: forward unless the
-    # fields outnumber the residuals (per-point fields against a few curves)
+    # forward mode costs a tangent per field, reverse mode a backward pass (~REVERSE_COST tangents) per residual
     n_residuals = sum(int(np.asarray(observed[n]).size) for n in names)
-    jac = "fwd" if gradient == "forward" or (gradient == "auto" and len(coords.names) <= n_residuals) else "bwd"
+    jac = "fwd" if forward_mode(gradient, len(coords.names), n_residuals) else "bwd"
     w = dict(weights or {})
     sigma = {}
     for n in names:

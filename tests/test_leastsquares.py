@@ -291,6 +291,49 @@ def test_levenberg_marquardt_recovers_three_layers_k_and_names_the_worst_determi
     assert int(np.argmax(worst)) == 2 and worst[2] > 0.9
 
 
+def test_auto_takes_the_cheaper_mode_by_the_measured_cost_of_a_backward_pass():
+    """``gradient="auto"``: p tangents against REVERSE_COST × n backward passes. Measured on a 16-layer column
+    (benchmarks/gradient_modes.py): 16 fields and 4 residuals cost about the same either way (2.3-2.55 s per
+    evaluation forward, 2.15-2.23 reverse), 16 and 1 residual 2.1-2.4 s forward against 0.60 reverse; Adam (one
+    output) 16 fields 2.44 s forward against 0.78 reverse, 4 fields 0.58 against 0.80. The rule before (reverse
+    once p > n) would take reverse for 5 fields and 4 residuals at ~3x the cost."""
+    from otmjax.calibrate import FORWARD_FIELDS
+    from otmjax.leastsquares import REVERSE_COST, forward_mode
+
+    assert REVERSE_COST == FORWARD_FIELDS == 4
+    assert forward_mode("auto", 5, 4) and forward_mode("auto", 16, 4) and not forward_mode("auto", 17, 4)
+    assert forward_mode("auto", 4, 1) and not forward_mode("auto", 5, 1)  # Adam: a loss is one output
+    assert forward_mode("forward", 100, 1) and not forward_mode("reverse", 1, 100)
+
+
+@pytest.mark.slow  # 81 s on 2 cores (shared): a field per row of points (8 layers), 8 tangents per run
+def test_a_k_for_every_row_of_points_is_recovered_by_levenberg_marquardt():
+    """A per-point k profile: a 2 m column at 0.25 m cut into 8 layers, one per row of points, k_i = 1e-3
+    (1 + 0.5 sin i) m/s; pw at each row's depth at 10 times (80 residuals: ``auto`` takes the forward
+    Jacobian, 8 tangents); every k from 2e-3 m/s (up to 3x off). Each to 0.1 % (a twin experiment: the truth
+    is the reference; measured on the 16-row version of benchmarks/gradient_modes.py: 9e-6 after 20
+    steps, while Adam with its reverse-mode gradient was 57 % off at the bottom after 120)."""
+    import otmjax
+    from otmjax import scenes
+
+    jax.config.update("jax_enable_x64", True)
+    depths = tuple(0.125 + 0.25 * i for i in range(8))
+    names = tuple(f"k@L{i}" for i in range(8))
+    scene, params = scenes.get("terzaghi", height=2.0, layers=tuple((f"L{i}", 0.25) for i in range(8)),
+                               probe_depths=depths, width=0.5, spacing=0.25)
+    k_true = 1e-3 * (1 + 0.5 * np.sin(np.arange(8)))
+    true = params.replace(**dict(zip(names, k_true)))
+    res = otmjax.simulate(scene, true, t_end=0.5, stabilization="none")
+    t = np.linspace(0.05, 0.5, 10)
+    data = {f"z={z:g}": (t, np.interp(t, res.times, res.probes[f"z={z:g}"]["pw"])) for z in depths}
+    fit = calibrate(scene, true.replace(**{n: 2e-3 for n in names}), data, fit=names, steps=30,
+                    method="levenberg-marquardt", bounds={n: (1e-4, 4e-3) for n in names},
+                    sim_kwargs={"stabilization": "none"})
+    assert fit.info["gradient"] == "forward"
+    got = np.array([float(fit.params.get(n)) for n in names])
+    np.testing.assert_allclose(got, k_true, rtol=1e-3)
+
+
 def test_a_fit_with_its_confidence_is_written_to_hdf5_and_json(tmp_path):
     import h5py
 
