@@ -22,6 +22,9 @@
   (mean |pw_P − mean of its 4 nearest points|, at the current positions) and the rms / max difference from
   the same strategy at h/2 (24 × 24, Δt = 0.5 ms), read at each point from the 4 nearest refined points:
   whether the field converges; the strip's vertical reaction at h and h/2 (mean over the 0.25 s before t).
+- **infsup** (session 18): the layouts' numerical inf-sup test (``otmjax.infsup``): min λ of the whole layout
+  (dense; box and triangle-mesh footings at h = 1, 0.5, 0.25 m, the columns, the vertical cut with 2 × 2 and
+  1 point per cell at 12 and 24 cells), the patches' median / min λ, and what ``auto`` chooses.
 - **modes**: the least damped eigenmodes of the linearized step (``stability.modes``) of a permeable
   column (k = 0.05 m/s, Kw = 1e9 Pa) at h and h/2: the slow-decaying skeleton modes' frequency ∝ 1/h.
 
@@ -386,7 +389,60 @@ def _modes_figure(shapes):
     plt.close(fig)
 
 
-PARTS = ("column", "column_probes", "footing", "footing_readings", "column75", "terzaghi", "wave", "cut", "modes")
+PARTS = ("column", "column_probes", "footing", "footing_readings", "column75", "terzaghi", "wave", "cut", "modes",
+         "infsup")
+
+
+def _triangle_footing(h, **options):
+    import tempfile
+
+    import meshio
+
+    from otmjax import scenes
+    from otmjax.loads import Harmonic
+    from otmjax.scenes.mesh import from_mesh, rectangle_mesh
+
+    box, _ = scenes.get("strip-footing", spacing=h)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "footing.msh"
+        meshio.write(path, rectangle_mesh(5.0, 10.0, h, strips={"footing": ("top", 0.0, 1.0)}), file_format="gmsh22")
+        return from_mesh(path, name="footing-mesh", fixed={"left": "x", "right": "x", "base": "y"},
+                         drained=("top", "footing"), pressure={"footing": {"factor": 1.0, "history": Harmonic(5.0)}},
+                         material=box.material, probes=box.probes, **options)
+
+
+def infsup():
+    import dataclasses
+
+    from otmjax import infsup as test
+    from otmjax import scenes
+    from otmjax.materials import NeoHookean
+    from otmjax.stabilization import choose
+
+    cases = [(f"footing box {h}", lambda h=h: scenes.get("strip-footing", spacing=h)[0]) for h in (1.0, 0.5, 0.25)]
+    cases += [(f"footing triangles {h}", lambda h=h: _triangle_footing(h)) for h in (1.0, 0.5, 0.25)]
+    cases += [("consolidation", lambda: scenes.get("consolidation")[0]), ("terzaghi", lambda: scenes.get("terzaghi")[0])]
+    for cells in (12, 24):
+        for ppc in (2, 1):
+            cases.append((f"cut {cells} cells {ppc}x{ppc} points", lambda c=cells, p=ppc: scenes.get(
+                "vertical-cut", cells=c, points_per_cell=p)[0]))
+    cases.append(("cut 12 cells 2x2 points, elastic", lambda: dataclasses.replace(scenes.get("vertical-cut")[0],
+                                                                                 material=NeoHookean())))
+    rows = []
+    for name, make in cases:
+        scene = make()
+        clock = stopwatch()
+        whole = test.global_inf_sup(scene)
+        global_s, clock = clock(), stopwatch()
+        median, low = test.region_inf_sup(scene)[0]
+        patches_s = clock()
+        strategy, why = choose(scene)
+        rows.append({"case": name, "nodes": int(scene.n_nodes), "points": len(scene.points), "global": whole,
+                     "global_s": global_s, "patch_median": median, "patch_min": low,
+                     "patches_s": patches_s, "auto": strategy.name, "why": why})
+        print(f"{name:36s} nodes {scene.n_nodes:5d}: global {whole:.3g} ({global_s:.0f} s, the model built), patches "
+              f"median {median:.3f} min {low:.3f} ({patches_s:.1f} s); auto -> {strategy.name}", flush=True)
+    return rows
 
 
 def main(argv=None):
