@@ -41,24 +41,27 @@ Each strategy changes two coefficients of the discrete mass balance, with α = �
   region it gives the adaptive one's numbers (column, vertical cut: within 10 % of its field error) for
   two more passes over the stencil (+5 % per step re-mapped, +25 % without, measured at 6,400 points).
 - ``plastic``: ``local`` with α zero at the points of elastic regions (``plastic_mask``).
-- ``auto`` (opt-in; ``choose``): a strategy per scene and integrator, said in ``info``. With the
-  leapfrog, ``none`` where every law is elastic and ``plastic`` where one is plastic; with the
+- ``auto`` (opt-in; ``choose``): a strategy per scene, region and integrator, said in ``info``. With the
+  leapfrog, the local projection in the regions that need it: those with a plastic law (``plastic``) and
+  those whose layout fails the numerical inf-sup test (``otmjax.infsup``: a pressure field at the points that
+  the skeleton hardly feels, median patch λ < 0.6; ``regions_on``), ``none`` where no region does; with the
   predictor-corrector, ``stable-pairing``. Why: judged in the field (pw at the points) against refined runs
   (benchmarks/stabilization_study.py), every stabilization is *less* accurate than none on the paper's
   column (max error 0.090 vs 0.043 Pa at 0.05 s, 2.27 vs 1.42 at 0.5 s, against h/4) and on the strip
-  footing, and the leapfrog is stable without one; on the vertical cut (Drucker-Prager, ψ = 0, undrained)
-  the unstabilized field is rough (14.5 kPa mean deviation at 5 s, against 0.47 with ``local``) and does
-  not converge. Limit: the rule reads the law, not the field; an *elastic* cut was measured as rough
-  (1.9 % of its peak), and ``auto`` would run it unstabilized: a local indicator that tells the cut's
-  roughness from the column's physical early waves was not found (README, "Judged in the field"). The
-  case against it as the default was that unstabilized the equal-order mode, zero at the points, shows
-  between them, where probes read it through the LME coefficients (the column at the node depths against
-  h/4: 0.31 / 2.0 Pa max at 0.05 / 0.5 s, adaptive 0.20 / 0.91). Read from the points instead
-  (``Scene.probe_reading = "points"``, ``step.point_field_weights``), where the mode is zero: 0.041 / 0.39 Pa
-  unstabilized, and the strip footing's probe A 2.276 MPa against h/4's 2.257 (as the field 1.067; adaptive
-  2.300). But on a triangle mesh of the footing (one point per triangle) the unstabilized field is wrong at
-  the points themselves: probe A 1.979 MPa read from them against the box's 2.276, where ``adaptive`` gives
-  2.294 / 2.300; so an unstabilized default stays refused (session 16).
+  footing's box layout, and the leapfrog is stable without one; on the vertical cut (Drucker-Prager, ψ = 0,
+  undrained) the unstabilized field is rough (14.5 kPa mean deviation at 5 s, against 0.47 with ``local``)
+  and does not converge. On a triangle mesh of the footing (one point per triangle) the unstabilized field
+  is wrong at the points themselves (probe A 1.979 MPa read from them against the box's 2.276): the layout
+  is inf-sup unstable (min λ 5.5e-4 at 0.25 m, falling as h²; the box 0.96 at every h), and ``auto`` now
+  stabilizes it (2.291 MPa as the field, 2.303 from the points, session 18). The elastic cut with 2 × 2
+  points per cell, measured rough (1.9 % of its peak), fails the test too (3.5e-2). What it costs: the
+  layout's model built once more (~20 s the first time for a scene's shapes, cached by fingerprint) and
+  ~0.1-0.4 s of patch eigenproblems a region. Not the default yet: unstabilized, the equal-order mode,
+  zero at the points of a structured layout, shows between them, where probes read it through the LME
+  coefficients (the column at the node depths against h/4: 0.31 / 2.0 Pa max at 0.05 / 0.5 s, adaptive
+  0.20 / 0.91; the box footing's probe A 1.067 MPa against 2.257), unless they read from the points
+  (``Scene.probe_reading = "points"``: 0.041 / 0.39 Pa, 2.276 MPa), which is less accurate in a steep
+  drained boundary layer (1.1 % against 0.06 % of the load on the two-layer column).
 - ``local-linear`` (ours, for comparison): ``local`` with the gradient projected on linear fields per
   support (``linear_local_flux``) instead of constants: zero on any quadratic pw, at boundaries too, so a
   drained boundary layer of thickness ~h is pushed 10× less; still dissipative for any weights and still
@@ -96,6 +99,9 @@ class Stabilization(eqx.Module):
     plastic_only: bool = eqx.field(static=True, default=False)
     # (local form) the gradient projected on linear fields per support, not on constants (``linear_local_flux``)
     linear: bool = eqx.field(static=True, default=False)
+    # (local form) α only at the points of these regions (indices into ``Scene.regions``; 0 for a scene
+    # without regions): where ``choose`` found spurious pressure modes or a plastic law
+    regions_on: tuple = eqx.field(static=True, default=())
 
     @property
     def uses_alpha(self) -> bool:
@@ -120,6 +126,8 @@ class Stabilization(eqx.Module):
         if self.local:
             if self.plastic_only:
                 alpha = alpha * jnp.asarray(plastic_mask(model.scene), alpha.dtype)
+            if self.regions_on:
+                alpha = alpha * jnp.asarray(region_mask(model.scene, self.regions_on), alpha.dtype)
             weights = region_weights(model, s, v, pw, self.sensor_q0) if self.sensor_q0 else 1.0
             if self.linear:
                 return c_acc, flux + linear_local_flux(model.stencil(s), s.volume, alpha, grad_pw, s.xp, weights), density
@@ -174,14 +182,33 @@ def choose(scene, integrator="leapfrog") -> tuple[Stabilization, str]:
         # column diverges at CFL 0.8 (0.012 s); the stable pairing completes it, with its bias (E.4 item 3)
         return STABLE_PAIRING, (f"stable-pairing: the {name} integrator diverges unstabilized and with the "
                                 "projections (REFERENCE E.4 items 1-3; it acts as extra permeability: prefer the leapfrog)")
+    from . import infsup
+
     laws = _laws(scene)
-    plastic = sorted({type(law).__name__ for law in laws if law.plastic})
-    if not plastic:
-        return NONE, ("none: no plastic law in the scene; with the leapfrog an elastic scene's field is stable "
-                      "and more accurate unstabilized (benchmarks/stabilization_study.py)")
-    where = "its regions of " if len(laws) > 1 and not all(law.plastic for law in laws) else ""
-    return PLASTIC, (f"plastic: local projection in {where}{', '.join(plastic)} soil (with isochoric plastic flow the "
-                     "pressure field is rough unstabilized)")
+    plastic = {i for i, law in enumerate(laws) if law.plastic}
+    layout = infsup.region_inf_sup(scene)  # (median, min) patch λ per region
+    weak = {i for i, (median, _) in enumerate(layout) if median < infsup.THRESHOLD}
+    names = scene.regions or ("the scene",)
+    test = "; ".join(f"{names[i]} {m:.2g}" for i, (m, _) in enumerate(layout))
+    if not plastic and not weak:
+        return NONE, ("none: no plastic law, and the layout passes the inf-sup test (median patch λ "
+                      f"{test}, ≥ {infsup.THRESHOLD}: no spurious pressure mode at the points); with the leapfrog an "
+                      "elastic scene's field is stable and more accurate unstabilized (benchmarks/stabilization_study.py)")
+    kinds = sorted({type(laws[i]).__name__ for i in plastic})
+    plastic_why = (f"isochoric plastic flow in {', '.join(kinds)} soil roughens the pressure field" if plastic else "")
+    if weak <= plastic:
+        where = "its regions of " if len(laws) > 1 and len(plastic) < len(laws) else ""
+        return PLASTIC, (f"plastic: local projection in {where}{', '.join(kinds)} soil (with isochoric plastic flow the "
+                         "pressure field is rough unstabilized)")
+    on = tuple(sorted(plastic | weak))
+    strategy = LOCAL if len(on) == len(laws) else Stabilization("local", 0, 0, False, sensor_q0=0.01, local=True,
+                                                                  regions_on=on)
+    where = "the whole scene" if not scene.regions else ("every region" if len(on) == len(laws)
+                                                          else "regions " + ", ".join(names[i] for i in on))
+    why = (f"local: local projection in {where}: the layout fails the inf-sup test in "
+           f"{', '.join(names[i] for i in sorted(weak))} (median patch λ {test}; < {infsup.THRESHOLD}: pressure modes "
+           "at the points that the skeleton does not resist, as on a triangle mesh with one point per triangle)")
+    return strategy, why + (f"; {plastic_why}" if plastic_why else "")
 
 
 def refuse_unused_tau0(names, scene, sim_kwargs, what: str) -> None:
@@ -201,6 +228,13 @@ def refuse_unused_tau0(names, scene, sim_kwargs, what: str) -> None:
 def _laws(scene) -> tuple:
     """The law of each region (one entry for a scene without regions)."""
     return regions.materials(scene) or (scene.material,)
+
+
+def region_mask(scene, on) -> np.ndarray:
+    """(P,) 1 at the points of the regions ``on`` (indices), 0 elsewhere; a scalar for a scene without regions."""
+    flags = np.zeros(max(len(scene.regions), 1))
+    flags[list(on)] = 1.0
+    return flags[np.asarray(scene.point_region)] if scene.regions else flags[0]
 
 
 def plastic_mask(scene) -> np.ndarray:

@@ -176,15 +176,96 @@ def test_gradient_through_a_run_with_the_local_strategy_matches_central_differen
 # --- auto: stabilize only the scenes and regions that need it (issue 18) ---------------------------------
 
 
+@pytest.mark.slow  # 105 s on 2 cores: each scene's inf-sup test builds its model (the default suite keeps the
+# triangle mesh against the box, below)
 def test_auto_leaves_elastic_scenes_unstabilized_and_stabilizes_plastic_ones():
     from otmjax.stabilization import PLASTIC, STABLE_PAIRING, choose
 
     for name, want in (("consolidation", NONE), ("terzaghi", NONE), ("strip-footing", NONE), ("vertical-cut", PLASTIC)):
-        scene, _ = scenes.get(name)
+        scene, _ = scenes.get(name, **({"spacing": 0.5} if name == "strip-footing" else {}))
         assert choose(scene)[0] == want, name
     # the paper's predictor-corrector grows unstabilized (E.4 item 1) and diverges with the projections at
     # CFL 0.8 (README's column table): auto gives it the stable pairing, which completes
     assert choose(scenes.get("consolidation")[0], "predictor-corrector")[0] == STABLE_PAIRING
+
+
+def _triangle_footing(h):
+    """The strip footing on a meshio triangle mesh of its domain (two triangles per square, one point each)."""
+    import tempfile
+    from pathlib import Path
+
+    import meshio
+
+    from otmjax.loads import Harmonic
+    from otmjax.scenes.mesh import from_mesh, rectangle_mesh
+
+    box, _ = scenes.get("strip-footing", spacing=h)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "footing.msh"
+        meshio.write(path, rectangle_mesh(5.0, 10.0, h, strips={"footing": ("top", 0.0, 1.0)}), file_format="gmsh22")
+        return from_mesh(path, name="footing-mesh", fixed={"left": "x", "right": "x", "base": "y"},
+                         drained=("top", "footing"), pressure={"footing": {"factor": 1.0, "history": Harmonic(5.0)}},
+                         material=box.material, probes=box.probes)
+
+
+@pytest.mark.slow  # 78 s on 2 cores: four layouts' dense eigenproblems
+def test_the_inf_sup_test_passes_the_box_and_fails_the_triangle_mesh_as_chapelle_and_bathe_predict():
+    """The numerical inf-sup test (Chapelle & Bathe 1993): equal-order interpolation on triangles (P1-P1) is
+    the textbook unstable pair, its min λ falling under refinement; the box layout with one point per cell
+    (its nodal checkerboard is zero at every point, so not in the field) keeps λ bounded. Measured: box
+    0.955 / 0.960 at h = 1 / 0.5 m, triangles 7.4e-3 / 2.1e-3 (÷3.6 per halving, ~h²). Bars: box ≥ 0.9 at
+    both; triangles < 0.02 and falling ≥ 2.5× per halving. The patch test reads the same per patch: box
+    median 0.98, triangles 0.42 (bars 0.84 / 0.5 around THRESHOLD 0.6, the stable and unstable layouts'
+    extremes in the measured set)."""
+    from otmjax import infsup
+
+    box = [infsup.global_inf_sup(scenes.get("strip-footing", spacing=h)[0]) for h in (1.0, 0.5)]
+    tri = [infsup.global_inf_sup(_triangle_footing(h)) for h in (1.0, 0.5)]
+    assert min(box) >= 0.9 and abs(box[1] - box[0]) < 0.02, box
+    assert tri[0] < 0.02 and tri[1] < tri[0] / 2.5, tri
+
+
+def test_auto_stabilizes_the_triangle_mesh_whose_pressure_modes_show_at_the_points_and_not_the_box():
+    """The footing's box layout passes the patch inf-sup test (median λ 0.98 measured) and runs unstabilized;
+    its triangle mesh (one point per triangle) fails it (0.42) and gets the local projection. Bars 0.84 / 0.5
+    around THRESHOLD 0.6: the stable and unstable layouts' extremes over the measured set (box, columns,
+    one-point cut ≥ 0.84; triangle, Delaunay, gmsh meshes, 2 × 2-point cut ≤ 0.43). What it changes, measured
+    (0.25 m, 0.1 s): probe A on the mesh 2.291 MPa with auto against the box's 2.276 read from its points
+    (h/4: 2.257); before, auto ran the mesh unstabilized: 1.138 as the field, 1.979 from the points."""
+    from otmjax import infsup
+    from otmjax.stabilization import LOCAL, choose
+
+    box, tri = scenes.get("strip-footing", spacing=0.5)[0], _triangle_footing(0.5)
+    assert infsup.region_inf_sup(box)[0][0] > 0.84 and infsup.region_inf_sup(tri)[0][0] < 0.5
+    assert choose(box)[0] == NONE
+    strategy, why = choose(tri)
+    assert strategy == LOCAL and "inf-sup" in why
+
+
+@pytest.mark.slow  # 60 s on 2 cores: two cuts' inf-sup tests and a layered model
+def test_auto_stabilizes_the_elastic_cut_with_four_points_per_cell_and_a_failing_layer_alone():
+    """An elastic vertical cut with 2 × 2 points per cell fails the inf-sup test (its field was measured rough
+    unstabilized, 1.9 % of its peak, which the law-only rule missed); with one point per cell it passes.
+    α on some regions only (``regions_on``, for a failing layer) is the plastic strategy's mask when those
+    regions are the plastic ones."""
+    from otmjax.materials import DruckerPrager, NeoHookean
+    from otmjax.stabilization import LOCAL, PLASTIC, Stabilization, choose
+
+    cut, _ = scenes.get("vertical-cut")
+    strategy, why = choose(dataclasses.replace(cut, material=NeoHookean()))
+    assert strategy == LOCAL and "inf-sup" in why
+    assert choose(dataclasses.replace(scenes.get("vertical-cut", points_per_cell=1)[0], material=NeoHookean()))[0] == NONE
+    scene, params = scenes.get("terzaghi", height=4.0, spacing=0.5, layers=(("clay", 2.0), ("sand", 2.0)),
+                               layer_materials={"sand": DruckerPrager()})
+    model = build_model(scene, params, PLASTIC)
+    s = initial_state(model, params)
+    pw = jnp.asarray(np.random.default_rng(1).normal(size=scene.n_nodes))
+    grad = model.stencil(s).gradient(pw)
+    flux = [np.asarray(st.add_terms(model, params, s, s.v, pw, grad, (), 0.0, jnp.zeros_like(grad), 0.0)[1])
+            for st in (Stabilization("m", 0, 0, False, local=True, plastic_only=True),
+                       Stabilization("m", 0, 0, False, local=True, regions_on=(scene.regions.index("sand"),)))]
+    assert np.abs(flux[0]).max() > 0
+    np.testing.assert_array_equal(flux[0], flux[1])
 
 
 def test_in_a_scene_with_a_plastic_layer_only_that_layer_is_stabilized():
