@@ -16,12 +16,14 @@ plastic flow makes the skeleton isochoric is ``stabilization.choose``'s other ru
 
 Measured (session 18, ``benchmarks/stabilization_study.py infsup``): min λ on the strip footing's box
 layout 0.955 / 0.960 / 0.961 / 0.961 at h = 1 / 0.5 / 0.25 / 0.125 m; on a triangle mesh of it (one point per
-triangle) 7.4e-3 / 2.1e-3 / 5.5e-4 / 1.4e-4; the gmsh example 1.3e-2; the columns 0.94-0.96; the vertical cut
-with 2 × 2 points per cell 3.5e-2 / 9.6e-3 at h = 0.83 / 0.42 m, with one 0.78 / 0.775. The whole test is a
-dense eigenproblem (``global_inf_sup``: ~2.5 min at 6,400 points, O(n³)); ``patch_inf_sup`` takes it on patches
-of radius ``RADIUS`` h (the u outside clamped, so a uniform and a linear pw, which a clamped patch cannot feel,
-are left out too): per patch λ ≥ 0.84 on every stable layout, ≤ 0.43 on every unstable one, independent of h,
-tens of ms a patch; ``deficient_regions`` samples a few patches per region.
+triangle) 7.4e-3 / 2.1e-3 / 5.5e-4 / 1.4e-4 (h = 0.125 m and the gmsh example's 1.3e-2 from a first, independent
+version's survey); the columns 0.95-0.96; the vertical cut with 2 × 2 points per cell 3.5e-2 / 9.6e-3 at h =
+0.83 / 0.42 m, with one 0.78 / 0.775. The whole test is a dense eigenproblem (``global_inf_sup``, O(n³), up to
+3,000 nodes); ``patch_inf_sup`` takes it on patches of radius ``RADIUS`` h (the u outside clamped, so a
+uniform and a linear pw, which a clamped patch cannot feel, are left out too): median patch λ 0.975-0.985 on
+the stable layouts, 0.39-0.42 on the unstable ones, independent of h (the survey: every patch ≥ 0.84 stable,
+≤ 0.43 unstable), tens of ms a patch in 2-D (3-D not measured); ``region_inf_sup`` samples a few patches per
+region and keeps its answer by layout.
 """
 
 from __future__ import annotations
@@ -32,13 +34,15 @@ NU = 0.3  # Poisson's ratio of the reference tangent
 RADIUS = 3.0  # patch radius in point spacings
 THRESHOLD = 0.6  # a region whose median patch λ is below this has spurious pressure modes at its points
 PATCHES = 8  # patches per region
-_CACHE: dict = {}
+_CACHE: dict = {}  # the operators of the last layout
+_VERDICTS: dict = {}  # region_inf_sup's answers by layout: a few floats each
 
 
 class Operators:
     """The layout's discrete operators at rest (numpy / scipy.sparse): N (P × Nn) point values of nodal
     fields, the points' gradients ``dN`` (P, K, d) with their node indices ``nbr``, volumes ``V``, positions
-    ``xp``, the free displacement components and the non-drained nodes."""
+    ``xp``, the free displacement components and the non-drained nodes. Built with the default Params (the
+    LME γ is all the layout's shape functions read) in JAX's default float type."""
 
     def __init__(self, scene):
         import scipy.sparse as sp
@@ -64,7 +68,7 @@ class Operators:
         # every node a point's stencil touches (its gradient may be nonzero where N is ~0)
         touch = sp.csr_matrix((np.where(mask, 1.0, 0.0).ravel(), (rows, self.nbr.ravel())), shape=self.N.shape)
         self.touch, self.touch_by_node = touch.tocsr(), touch.T.tocsr()
-        self.free = ~np.asarray(scene.fixed).reshape(self.n_nodes, self.d)
+        self.free = ~np.asarray(scene.fixed).astype(bool).reshape(self.n_nodes, self.d)
         self.pressure_nodes = ~np.asarray(scene.drained).astype(bool)
         self.h = np.broadcast_to(np.asarray(scene.point_spacing, float), (n_points,))
 
@@ -105,10 +109,21 @@ class Operators:
         return out
 
 
-def operators(scene) -> Operators:
-    from .scene import fingerprint
+def layout_key(scene) -> str:
+    """A hash of what the test reads: the nodes, points, volumes, spacings, fixed and drained sets, regions."""
+    import hashlib
 
-    key = fingerprint(scene)
+    digest = hashlib.sha1()
+    for a in (scene.nodes, scene.points, scene.volumes, scene.point_spacing, scene.fixed, scene.drained,
+              np.asarray(scene.point_region) if scene.regions else np.zeros(0)):
+        a = np.ascontiguousarray(np.asarray(a))
+        digest.update(str((a.shape, a.dtype)).encode() + a.tobytes())
+    digest.update(repr((scene.regions, scene.remap_every)).encode())
+    return digest.hexdigest()
+
+
+def operators(scene) -> Operators:
+    key = layout_key(scene)
     if key not in _CACHE:
         _CACHE.clear()  # one layout at a time: a sweep or a fit asks again for the same
         _CACHE[key] = Operators(scene)
@@ -125,9 +140,13 @@ def _smallest(points, p_nodes, ops, affine: bool, vis_tol=1e-10) -> float:
     dofs = (u_nodes[:, None] * ops.d + np.arange(ops.d)).ravel()
     dofs = dofs[ops.free.ravel()[dofs]]
     every = np.unique(ops.touch_by_node[u_nodes].indices)  # every point whose stencil reaches those nodes
+    if not len(dofs):
+        return np.nan
     K = ops.stiffness(every, dofs)
     felt = np.diag(K) > 1e-12 * np.max(np.diag(K))  # a node in a stencil where LME's weight underflows to 0
     dofs, K = dofs[felt], K[np.ix_(felt, felt)]  # has no stiffness and no coupling: nothing to solve for
+    if not len(dofs):
+        return np.nan
     Nq = ops.N[points][:, p_nodes].toarray()
     V = ops.V[points]
     s, U = sla.eigh(Nq.T @ (V[:, None] * Nq))
@@ -135,18 +154,23 @@ def _smallest(points, p_nodes, ops, affine: bool, vis_tol=1e-10) -> float:
     Q = U[:, keep] / np.sqrt(s[keep])  # qᵀ S q = 1 on the visible fields
     W = Nq @ Q  # their values at the points
     GQ = ops.divergence(points, dofs).T @ (V[:, None] * W)
-    A = GQ.T @ sla.cho_solve(sla.cho_factor(K), GQ)
+    try:
+        A = GQ.T @ sla.cho_solve(sla.cho_factor(K), GQ)
+    except np.linalg.LinAlgError:  # rigid motions left free (a scene held by plates only): Dᵀ is orthogonal
+        A = GQ.T @ sla.pinvh(K) @ GQ  # to them (Σ ∇N = 0), so the pseudo-inverse is the inverse on its range
     A = 0.5 * (A + A.T)
     if affine:
         x = ops.xp[points]
         basis = np.column_stack([np.ones(len(points)), x - x.mean(0)])
         Z = sla.null_space((basis * V[:, None]).T @ W)
         A = Z.T @ A @ Z
+    if not A.size:
+        return np.nan
     return float(sla.eigh(A, eigvals_only=True, subset_by_index=[0, 0])[0])
 
 
 def global_inf_sup(scene) -> float:
-    """min λ of the whole layout (dense: for scenes of up to ~2,000 nodes)."""
+    """min λ of the whole layout (dense, O(n³): for scenes of up to 3,000 nodes)."""
     ops = operators(scene)
     if ops.n_nodes > 3000:
         raise ValueError(f"global_inf_sup is a dense eigenproblem: {ops.n_nodes} nodes is too many (≤ 3,000); "
@@ -154,17 +178,20 @@ def global_inf_sup(scene) -> float:
     return _smallest(np.arange(len(ops.V)), np.flatnonzero(ops.pressure_nodes), ops, affine=False)
 
 
-def patch_inf_sup(scene, centres) -> np.ndarray:
-    """λ on the patch of radius ``RADIUS`` h around each centre (positions (n, d)), uniform and linear
-    point fields left out (a clamped patch cannot feel them); NaN where a patch holds < 3 pressure nodes."""
+def patch_inf_sup(scene, centres, spacings=None) -> np.ndarray:
+    """λ on the patch of radius ``RADIUS`` h around each centre (positions (n, d); h the point spacing there,
+    ``spacings``, else that of the nearest point), uniform and linear point fields left out (a clamped patch
+    cannot feel them); NaN where a patch holds too few pressure nodes to have a field beyond those."""
     ops = operators(scene)
     nodes = np.asarray(scene.nodes)
-    tree_h = float(np.median(ops.h))
+    centres = np.atleast_2d(np.asarray(centres, float))
+    if spacings is None:
+        spacings = [ops.h[np.argmin(np.linalg.norm(ops.xp - c, axis=1))] for c in centres]
     out = []
-    for c in np.atleast_2d(np.asarray(centres, float)):
-        near = np.linalg.norm(nodes - c, axis=1) <= RADIUS * tree_h
+    for c, h in zip(centres, spacings):
+        near = np.linalg.norm(nodes - c, axis=1) <= RADIUS * h
         p_nodes = np.flatnonzero(near & ops.pressure_nodes)
-        if len(p_nodes) < 3:
+        if len(p_nodes) < ops.d + 2:
             out.append(np.nan)
             continue
         points = np.unique(ops.N[:, p_nodes].tocoo().row)
@@ -185,14 +212,19 @@ def _spread(xp, count):
 def region_inf_sup(scene, patches: int = PATCHES) -> list[tuple[float, float]]:
     """(median, min) patch λ of each region (one entry for a scene without regions), from up to
     ``patches`` patches centred on points spread over the region."""
+    key = (layout_key(scene), patches)
+    if key in _VERDICTS:
+        return _VERDICTS[key]
     ops = operators(scene)
     labels = np.asarray(scene.point_region) if scene.regions else np.zeros(len(ops.V), int)
     out = []
     for r in range(len(scene.regions) or 1):
         idx = np.flatnonzero(labels == r)
-        lam = patch_inf_sup(scene, ops.xp[idx[_spread(ops.xp[idx], patches)]])
+        chosen = idx[_spread(ops.xp[idx], patches)]
+        lam = patch_inf_sup(scene, ops.xp[chosen], ops.h[chosen])
         lam = lam[np.isfinite(lam)]
         out.append((float(np.median(lam)), float(np.min(lam))) if lam.size else (np.inf, np.inf))
+    _VERDICTS[key] = out
     return out
 
 

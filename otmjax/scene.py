@@ -55,7 +55,7 @@ class Scene(eqx.Module):
     gravity: bool = eqx.field(static=True, default=False)
     # ((name, (x, y)), ...) in the initial configuration; positions as floats (numpy scalars from a user's depths
     # would make equinox warn of arrays set static)
-    probes: tuple = eqx.field(static=True, default=(), converter=lambda v: tuple(_probe(*p) for p in v))
+    probes: tuple = eqx.field(static=True, default=(), converter=lambda v: tuple(_probe(p) for p in v))
     snapshot_times: tuple = eqx.field(static=True, default=())
     t_end: float = eqx.field(static=True, default=1.0)
     remap_every: int = eqx.field(static=True, default=1)  # LME re-map cadence in steps; 0 = never
@@ -103,7 +103,10 @@ class Scene(eqx.Module):
         if self.remap_every < 0 or self.neighbor_every < 0:
             raise ValueError("remap_every and neighbor_every must be >= 0 (0 means never)")
         lo, hi = self.nodes.min(axis=0), self.nodes.max(axis=0)
-        for name, given in self.probes:
+        for entry in self.probes:
+            if not (isinstance(entry, tuple) and len(entry) == 2):
+                raise ValueError(f"scene {self.name!r}: probes are (name, position) pairs, got {entry!r}")
+            name, given = entry
             try:
                 pos = np.asarray(given, dtype=float)
             except (TypeError, ValueError):
@@ -163,13 +166,14 @@ def _at_default(fld, value) -> bool:
     return not value or value == fld.default
 
 
-def _probe(name, pos):
-    """(name, position as a tuple of floats); a position that is not a 1-D list of numbers is kept for the
+def _probe(entry):
+    """(name, position as a tuple of floats); an entry that is not a (name, numbers) pair is kept for the
     check in ``__check_init__`` to name."""
     try:
+        name, pos = entry
         return name, tuple(float(c) for c in pos)
     except (TypeError, ValueError):
-        return name, pos
+        return entry
 
 
 def fingerprint(scene) -> str:

@@ -288,7 +288,7 @@ def _plan(scene, params, t_end, dt, dt_factor, integrator, stabilization, save, 
     """Check the inputs that need the model, build it and the first state, and choose dt and the chunks."""
     integ, adjoint = _integrators.get(integrator), _adjoints.get(adjoint)
     stab, stab_choice = (_stabilization.choose(scene, integ) if stabilization == _stabilization.AUTO
-                         else (_stabilization.get(stabilization), None))
+                         else (_stabilization.get(stabilization, scene, integ), None))
     t_end = float(scene.t_end if t_end is None else t_end)
     if not (t_end > 0 and math.isfinite(t_end)):
         raise ValueError(f"t_end = {t_end!r} must be > 0 s and finite")

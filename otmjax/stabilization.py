@@ -101,7 +101,7 @@ class Stabilization(eqx.Module):
     linear: bool = eqx.field(static=True, default=False)
     # (local form) α only at the points of these regions (indices into ``Scene.regions``; 0 for a scene
     # without regions): where ``choose`` found spurious pressure modes or a plastic law
-    regions_on: tuple = eqx.field(static=True, default=())
+    regions_on: tuple = eqx.field(static=True, default=(), converter=lambda r: tuple(sorted(int(i) for i in r)))
 
     @property
     def uses_alpha(self) -> bool:
@@ -186,29 +186,43 @@ def choose(scene, integrator="leapfrog") -> tuple[Stabilization, str]:
 
     laws = _laws(scene)
     plastic = {i for i, law in enumerate(laws) if law.plastic}
-    layout = infsup.region_inf_sup(scene)  # (median, min) patch λ per region
+    try:
+        layout = infsup.region_inf_sup(scene)  # (median, min) patch λ per region
+    except Exception as err:  # noqa: BLE001 (a layout the test cannot take: say so, keep the law's rule)
+        layout = [(np.inf, np.inf)] * len(laws)
+        failed = f" (the layout's inf-sup test could not be taken: {type(err).__name__}: {err})"
+    else:
+        failed = ""
     weak = {i for i, (median, _) in enumerate(layout) if median < infsup.THRESHOLD}
     names = scene.regions or ("the scene",)
     test = "; ".join(f"{names[i]} {m:.2g}" for i, (m, _) in enumerate(layout))
     if not plastic and not weak:
         return NONE, ("none: no plastic law, and the layout passes the inf-sup test (median patch λ "
                       f"{test}, ≥ {infsup.THRESHOLD}: no spurious pressure mode at the points); with the leapfrog an "
-                      "elastic scene's field is stable and more accurate unstabilized (benchmarks/stabilization_study.py)")
+                      "elastic scene's field is stable and more accurate unstabilized (benchmarks/stabilization_study.py)"
+                      + failed)
     kinds = sorted({type(laws[i]).__name__ for i in plastic})
     plastic_why = (f"isochoric plastic flow in {', '.join(kinds)} soil roughens the pressure field" if plastic else "")
     if weak <= plastic:
         where = "its regions of " if len(laws) > 1 and len(plastic) < len(laws) else ""
         return PLASTIC, (f"plastic: local projection in {where}{', '.join(kinds)} soil (with isochoric plastic flow the "
-                         "pressure field is rough unstabilized)")
+                         "pressure field is rough unstabilized)" + failed)
     on = tuple(sorted(plastic | weak))
-    strategy = LOCAL if len(on) == len(laws) else Stabilization("local", 0, 0, False, sensor_q0=0.01, local=True,
-                                                                  regions_on=on)
+    strategy = LOCAL if len(on) == len(laws) else local_in(scene, on)
     where = "the whole scene" if not scene.regions else ("every region" if len(on) == len(laws)
                                                           else "regions " + ", ".join(names[i] for i in on))
     why = (f"local: local projection in {where}: the layout fails the inf-sup test in "
            f"{', '.join(names[i] for i in sorted(weak))} (median patch λ {test}; < {infsup.THRESHOLD}: pressure modes "
            "at the points that the skeleton does not resist, as on a triangle mesh with one point per triangle)")
     return strategy, why + (f"; {plastic_why}" if plastic_why else "")
+
+
+def local_in(scene, on) -> Stabilization:
+    """``local`` in the regions ``on`` (indices) only, named "local@<region>,<region>" (``get`` reads it back)."""
+    on = tuple(sorted(int(i) for i in on))
+    region_mask(scene, on)  # refuses indices the scene does not have
+    return Stabilization("local@" + ",".join(scene.regions[i] for i in on), 0, 0, False, sensor_q0=0.01, local=True,
+                         regions_on=on)
 
 
 def refuse_unused_tau0(names, scene, sim_kwargs, what: str) -> None:
@@ -233,6 +247,9 @@ def _laws(scene) -> tuple:
 def region_mask(scene, on) -> np.ndarray:
     """(P,) 1 at the points of the regions ``on`` (indices), 0 elsewhere; a scalar for a scene without regions."""
     flags = np.zeros(max(len(scene.regions), 1))
+    if any(not 0 <= i < len(flags) for i in on):
+        raise ValueError(f"a stabilization on regions {list(on)} does not fit scene {scene.name!r}, which has "
+                         f"{len(scene.regions) or 'no'} regions {list(scene.regions)}")
     flags[list(on)] = 1.0
     return flags[np.asarray(scene.point_region)] if scene.regions else flags[0]
 
@@ -379,6 +396,15 @@ def get(name, scene=None, integrator="leapfrog") -> Stabilization:
         if scene is None:
             raise ValueError('stabilization "auto" is chosen per scene: give the scene')
         return choose(scene, integrator)[0]
+    if isinstance(name, str) and name.startswith("local@"):  # "local@clay,sand": what auto ran in some regions
+        if scene is None or not scene.regions:
+            raise ValueError(f"stabilization {name!r} names regions: give a scene that has them")
+        wanted = name.partition("@")[2].split(",")
+        unknown = sorted(set(wanted) - set(scene.regions))
+        if unknown:
+            raise ValueError(f"stabilization {name!r}: no region(s) {unknown} in scene {scene.name!r} "
+                             f"(its regions: {list(scene.regions)})")
+        return local_in(scene, [scene.regions.index(r) for r in wanted])
     try:
         return STABILIZATIONS[name]
     except KeyError:

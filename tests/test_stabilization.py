@@ -242,6 +242,35 @@ def test_auto_stabilizes_the_triangle_mesh_whose_pressure_modes_show_at_the_poin
     assert strategy == LOCAL and "inf-sup" in why
 
 
+def test_auto_stabilizes_only_the_regions_that_fail_the_test_and_names_them(monkeypatch):
+    """choose's region logic with the test's answer given (the test itself is checked above): a layered scene
+    whose sand fails it gets the local projection in the sand only, named so ``get`` reads it back; a failing
+    clay next to a plastic sand gets both; a test that cannot be taken keeps the law's rule and says why."""
+    from otmjax import infsup
+    from otmjax.materials import DruckerPrager
+    from otmjax.stabilization import LOCAL, PLASTIC, choose, get
+
+    scene, _ = scenes.get("terzaghi", height=4.0, spacing=0.5, layers=(("clay", 2.0), ("sand", 2.0)))
+    monkeypatch.setattr(infsup, "region_inf_sup", lambda sc: [(0.97, 0.95), (0.4, 0.3)])
+    strategy, why = choose(scene)
+    assert strategy.name == "local@sand" and strategy.regions_on == (1,) and "sand" in why
+    assert get("local@sand", scene) == strategy
+    with pytest.raises(ValueError, match=r"no region\(s\) \['silt'\]"):
+        get("local@silt", scene)
+    plastic_sand = dataclasses.replace(scene, region_materials=(scene.material, DruckerPrager()))
+    monkeypatch.setattr(infsup, "region_inf_sup", lambda sc: [(0.4, 0.3), (0.97, 0.95)])
+    assert choose(plastic_sand)[0] == LOCAL  # clay by its layout, sand by its law: every region
+    monkeypatch.setattr(infsup, "region_inf_sup", lambda sc: [(0.97, 0.95), (0.4, 0.3)])
+    assert choose(plastic_sand)[0] == PLASTIC  # the failing region is the plastic one anyway
+
+    def broken(sc):
+        raise np.linalg.LinAlgError("singular")
+
+    monkeypatch.setattr(infsup, "region_inf_sup", broken)
+    strategy, why = choose(scene)
+    assert strategy == NONE and "could not be taken" in why
+
+
 @pytest.mark.slow  # 60 s on 2 cores: two cuts' inf-sup tests and a layered model
 def test_auto_stabilizes_the_elastic_cut_with_four_points_per_cell_and_a_failing_layer_alone():
     """An elastic vertical cut with 2 × 2 points per cell fails the inf-sup test (its field was measured rough
