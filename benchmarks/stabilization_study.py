@@ -171,36 +171,29 @@ def footing(t=0.1):
 
 def footing_readings(t=0.1):
     """The strip footing's probes at the load's peak (0.1 s) read as the field (Σ N_a pw_a) and from the
-    points (``Scene.probe_reading = "points"``), unstabilized and adaptive, on the box layout and on a
+    points (``Scene.probe_reading = "points"``), unstabilized, adaptive and auto, on the box layout and on a
     meshio triangle mesh of it (two triangles per square, one point per triangle): whether reading from the
     points makes the unstabilized run agree with the refined one (h/4 at its points: A 2.257, B 1.276 MPa)
-    and across layouts."""
+    and across layouts; auto runs the box unstabilized and the mesh with ``local`` (its inf-sup test)."""
     import dataclasses
-    import tempfile
-
-    import meshio
 
     import otmjax
     from otmjax import scenes
-    from otmjax.loads import Harmonic
-    from otmjax.scenes.mesh import from_mesh, rectangle_mesh
+    from otmjax.scenes.strip_footing import triangle_mesh_footing
 
     box, params = scenes.get("strip-footing", snapshot_times=(t,), t_end=t)
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "footing.msh"
-        meshio.write(path, rectangle_mesh(5.0, 10.0, 0.25, strips={"footing": ("top", 0.0, 1.0)}), file_format="gmsh22")
-        mesh = from_mesh(path, name="footing-mesh", fixed={"left": "x", "right": "x", "base": "y"},
-                         drained=("top", "footing"), pressure={"footing": {"factor": 1.0, "history": Harmonic(5.0)}},
-                         material=box.material, probes=box.probes, t_end=t, snapshot_times=(t,),
-                         neighbor_every=box.neighbor_every)
+    mesh = triangle_mesh_footing(0.25, t_end=t, snapshot_times=(t,))
     rows = []
     for layout, scene in (("box", box), ("triangle mesh", mesh)):
         for reading in ("field", "points"):
-            for name in ("none", "adaptive"):
+            for name in ("none", "adaptive", "auto"):
                 res = otmjax.simulate(dataclasses.replace(scene, probe_reading=reading), params, t_end=t,
                                       stabilization=name, chunk=2000)
-                rows.append({"layout": layout, "reading": reading, "strategy": name,
-                             "probes_MPa": {p: float(r["pw"][-1]) / 1e6 for p, r in res.probes.items()}})
+                snap = res.snapshots[-1]
+                rows.append({"layout": layout, "reading": reading, "strategy": name, "ran": res.info["stabilization"],
+                             "probes_MPa": {p: float(r["pw"][-1]) / 1e6 for p, r in res.probes.items()},
+                             "roughness_MPa": field_roughness(np.asarray(snap["points_x"]),
+                                                              np.asarray(snap["points_pw"])) / 1e6})
                 print(rows[-1], flush=True)
     return rows
 
@@ -393,34 +386,17 @@ PARTS = ("column", "column_probes", "footing", "footing_readings", "column75", "
          "infsup")
 
 
-def _triangle_footing(h, **options):
-    import tempfile
-
-    import meshio
-
-    from otmjax import scenes
-    from otmjax.loads import Harmonic
-    from otmjax.scenes.mesh import from_mesh, rectangle_mesh
-
-    box, _ = scenes.get("strip-footing", spacing=h)
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "footing.msh"
-        meshio.write(path, rectangle_mesh(5.0, 10.0, h, strips={"footing": ("top", 0.0, 1.0)}), file_format="gmsh22")
-        return from_mesh(path, name="footing-mesh", fixed={"left": "x", "right": "x", "base": "y"},
-                         drained=("top", "footing"), pressure={"footing": {"factor": 1.0, "history": Harmonic(5.0)}},
-                         material=box.material, probes=box.probes, **options)
-
-
 def infsup():
     import dataclasses
 
     from otmjax import infsup as test
     from otmjax import scenes
     from otmjax.materials import NeoHookean
+    from otmjax.scenes.strip_footing import triangle_mesh_footing
     from otmjax.stabilization import choose
 
     cases = [(f"footing box {h}", lambda h=h: scenes.get("strip-footing", spacing=h)[0]) for h in (1.0, 0.5, 0.25)]
-    cases += [(f"footing triangles {h}", lambda h=h: _triangle_footing(h)) for h in (1.0, 0.5, 0.25)]
+    cases += [(f"footing triangles {h}", lambda h=h: triangle_mesh_footing(h)) for h in (1.0, 0.5, 0.25)]
     cases += [("consolidation", lambda: scenes.get("consolidation")[0]), ("terzaghi", lambda: scenes.get("terzaghi")[0])]
     for cells in (12, 24):
         for ppc in (2, 1):

@@ -190,22 +190,9 @@ def test_auto_leaves_elastic_scenes_unstabilized_and_stabilizes_plastic_ones():
 
 
 def _triangle_footing(h):
-    """The strip footing on a meshio triangle mesh of its domain (two triangles per square, one point each)."""
-    import tempfile
-    from pathlib import Path
+    from otmjax.scenes.strip_footing import triangle_mesh_footing
 
-    import meshio
-
-    from otmjax.loads import Harmonic
-    from otmjax.scenes.mesh import from_mesh, rectangle_mesh
-
-    box, _ = scenes.get("strip-footing", spacing=h)
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "footing.msh"
-        meshio.write(path, rectangle_mesh(5.0, 10.0, h, strips={"footing": ("top", 0.0, 1.0)}), file_format="gmsh22")
-        return from_mesh(path, name="footing-mesh", fixed={"left": "x", "right": "x", "base": "y"},
-                         drained=("top", "footing"), pressure={"footing": {"factor": 1.0, "history": Harmonic(5.0)}},
-                         material=box.material, probes=box.probes)
+    return triangle_mesh_footing(h)
 
 
 @pytest.mark.slow  # 78 s on 2 cores: four layouts' dense eigenproblems

@@ -88,3 +88,28 @@ def footing(**overrides):
     """
     params, opts = _split(footing_params(), overrides)
     return strip_footing(params, **opts), params
+
+
+def triangle_mesh_footing(spacing: float = 0.25, **options) -> Scene:
+    """The strip footing's scene (``strip_footing``'s defaults) on a triangle mesh of its domain: the box
+    layout's squares cut in two, one material point per triangle, written with meshio and read back by
+    ``from_mesh`` (needs ``pip install "otmjax[mesh]"``). An inf-sup unstable layout (``otmjax.infsup``:
+    min λ 7.4e-3 / 2.1e-3 / 5.5e-4 at 1 / 0.5 / 0.25 m against the box's 0.96), which the comparisons of
+    benchmarks/stabilization_study.py and the tests run against the box. ``options``: ``from_mesh``'s."""
+    import tempfile
+    from pathlib import Path
+
+    import meshio
+
+    from .mesh import from_mesh, rectangle_mesh
+
+    box_scene = strip_footing(footing_params(), spacing=spacing)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "footing.msh"
+        meshio.write(path, rectangle_mesh(5.0, 10.0, spacing, strips={"footing": ("top", 0.0, 1.0)}),
+                     file_format="gmsh22")
+        options = {"name": "footing-mesh", "material": box_scene.material, "probes": box_scene.probes,
+                   "neighbor_every": box_scene.neighbor_every, **options}
+        return from_mesh(path, fixed={"left": "x", "right": "x", "base": "y"}, drained=("top", "footing"),
+                         pressure={"footing": {"factor": 1.0, "history": box_scene.load_history}}, **options)
+
