@@ -287,11 +287,12 @@ def _plan(scene, params, t_end, dt, dt_factor, integrator, stabilization, save, 
           dtype, initial_state, allow_changes, warn_steps, meter) -> _Run:
     """Check the inputs that need the model, build it and the first state, and choose dt and the chunks."""
     integ, adjoint = _integrators.get(integrator), _adjoints.get(adjoint)
-    stab, stab_choice = (_stabilization.choose(scene, integ) if stabilization == _stabilization.AUTO
-                         else (_stabilization.get(stabilization, scene, integ), None))
     t_end = float(scene.t_end if t_end is None else t_end)
     if not (t_end > 0 and math.isfinite(t_end)):
         raise ValueError(f"t_end = {t_end!r} must be > 0 s and finite")
+    # after the cheap checks: auto's inf-sup test builds the layout's model
+    stab, stab_choice = (_stabilization.choose(scene, integ) if stabilization == _stabilization.AUTO
+                         else (_stabilization.get(stabilization, scene, integ), None))
     if isinstance(initial_state, Checkpoint):
         initial_state.check(scene, params, dtype or jnp.result_type(float), allow_changes=allow_changes)
         if dt is None and initial_state.dt is not None:
