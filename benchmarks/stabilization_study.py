@@ -22,6 +22,8 @@
   (mean |pw_P − mean of its 4 nearest points|, at the current positions) and the rms / max difference from
   the same strategy at h/2 (24 × 24, Δt = 0.5 ms), read at each point from the 4 nearest refined points:
   whether the field converges; the strip's vertical reaction at h and h/2 (mean over the 0.25 s before t).
+- **cut_h4** (session 18, ~30 min): auto (``plastic``) on the cut at h/2 and h/4 (24 and 48 cells): roughness at
+  each, the h/2 field against h/4's, the strip's reaction: whether the refinement converges.
 - **infsup** (session 18): the layouts' numerical inf-sup test (``otmjax.infsup``): min λ of the whole layout
   (dense; box and triangle-mesh footings at h = 1, 0.5, 0.25 m, the columns, the vertical cut with 2 × 2 and
   1 point per cell at 12 and 24 cells), the patches' median / min λ, and what ``auto`` chooses.
@@ -383,7 +385,38 @@ def _modes_figure(shapes):
 
 
 PARTS = ("column", "column_probes", "footing", "footing_readings", "column75", "terzaghi", "wave", "cut", "modes",
-         "infsup")
+         "cut_h4", "infsup")
+
+
+def cut_h4(t_end=10.0):
+    import otmjax
+    from otmjax.scenes.vertical_cut import cut as cut_scene
+
+    out, snaps = {}, {}
+    for cells in (24, 48):
+        scene, params = cut_scene(cells=cells, snapshot_times=CUT_TIMES, t_end=t_end)
+        dt = 1e-3 * 12 / cells
+        clock = stopwatch()
+        res = otmjax.simulate(scene, params, t_end=t_end, dt=dt, stabilization="auto", chunk=500,
+                              saveat=otmjax.SaveAt(times=CUT_TIMES, every=round(0.01 / dt), fn=otmjax.reaction_force))
+        times, force = np.asarray(res.times), np.asarray(res.saved)[:, 1]
+        reaction = {t: float(force[(times > t - 0.25 - 1e-9) & (times <= t + 1e-9)].mean()) / 1e3 for t in CUT_TIMES}
+        snaps[cells] = res.snapshots
+        out[cells] = {"wall_s": clock(), "ran": res.info["stabilization"], "reaction_kn_per_m": reaction,
+                      "points": len(scene.points)}
+        print(cells, out[cells], flush=True)
+    for coarse, fine in zip(snaps[24], snaps[48]):
+        if coarse["t"] == 0.0:
+            continue
+        x, pw = np.asarray(coarse["points_x"]), np.asarray(coarse["points_pw"])
+        e = pw - _sample(np.asarray(fine["points_x"]), np.asarray(fine["points_pw"]), x)
+        out[f"t={coarse['t']:g}"] = {
+            "roughness_h2_kpa": field_roughness(x, pw) / 1e3,
+            "roughness_h4_kpa": field_roughness(np.asarray(fine["points_x"]), np.asarray(fine["points_pw"])) / 1e3,
+            "h2_vs_h4_rms_kpa": float(np.sqrt(np.mean(e**2)) / 1e3), "h2_vs_h4_max_kpa": float(np.abs(e).max() / 1e3),
+            "max_pw_h4_kpa": float(np.asarray(fine["points_pw"]).max() / 1e3)}
+        print(coarse["t"], out[f"t={coarse['t']:g}"], flush=True)
+    return out
 
 
 def infsup():
