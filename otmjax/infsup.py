@@ -78,12 +78,16 @@ class Operators:
         scale = 1.0 / (lam + 2 * mu)
         return lam * scale, mu * scale
 
+    def _local_dofs(self, points, dofs):
+        """(n, K·d): each point's stencil dofs (slot-major, component-minor) as indices into ``dofs``, -1 where not in it."""
+        index = np.full(self.n_nodes * self.d, -1)
+        index[dofs] = np.arange(len(dofs))
+        return index[(self.nbr[points][..., None] * self.d + np.arange(self.d)).reshape(len(points), -1)]
+
     def stiffness(self, points, dofs):
         """K restricted to ``dofs`` ((node, component) pairs as node·d + i) from the ``points``' terms."""
         lam, mu = self.tangent()
-        d, index = self.d, np.full(self.n_nodes * self.d, -1)
-        index[dofs] = np.arange(len(dofs))
-        dof = index[(self.nbr[points][..., None] * d + np.arange(d)).reshape(len(points), -1)]  # (n, K·d)
+        d, dof = self.d, self._local_dofs(points, dofs)
         out, eye = np.zeros((len(dofs), len(dofs))), np.eye(d)
         for p, point in enumerate(points):  # a point at a time: a 3-D stencil's block is (K d)² ~ 3e5 entries
             sel = np.flatnonzero(dof[p] >= 0)
@@ -99,9 +103,7 @@ class Operators:
 
     def divergence(self, points, dofs):
         """(len(points), len(dofs)): the divergence at ``points`` of a nodal displacement on ``dofs``."""
-        d, index = self.d, np.full(self.n_nodes * self.d, -1)
-        index[dofs] = np.arange(len(dofs))
-        dof = index[(self.nbr[points][..., None] * d + np.arange(d)).reshape(len(points), -1)]
+        dof = self._local_dofs(points, dofs)
         g = self.dN[points].reshape(len(points), -1)
         out = np.zeros((len(points), len(dofs)))
         rows, cols = np.nonzero(dof >= 0)
@@ -226,8 +228,3 @@ def region_inf_sup(scene, patches: int = PATCHES) -> list[tuple[float, float]]:
         out.append((float(np.median(lam)), float(np.min(lam))) if lam.size else (np.inf, np.inf))
     _VERDICTS[key] = out
     return out
-
-
-def deficient_regions(scene, patches: int = PATCHES) -> dict[int, tuple[float, float]]:
-    """{region index: (median, min) patch λ} of the regions whose median is below ``THRESHOLD``."""
-    return {r: v for r, v in enumerate(region_inf_sup(scene, patches)) if v[0] < THRESHOLD}
