@@ -10,6 +10,7 @@ import pytest
 import otmjax
 from otmjax import scenes
 from otmjax.regions import Labels
+from otmjax.scenes.strip_footing import triangle_mesh_footing
 from otmjax.stability import simulate_time_step, spectral_radius
 from otmjax.stabilization import NONE, dynamic_weight, linear_local_flux, local_flux, region_weights
 from otmjax.step import build_model, initial_state
@@ -189,12 +190,6 @@ def test_auto_leaves_elastic_scenes_unstabilized_and_stabilizes_plastic_ones():
     assert choose(scenes.get("consolidation")[0], "predictor-corrector")[0] == STABLE_PAIRING
 
 
-def _triangle_footing(h):
-    from otmjax.scenes.strip_footing import triangle_mesh_footing
-
-    return triangle_mesh_footing(h)
-
-
 @pytest.mark.slow  # 78 s on 2 cores: four layouts' dense eigenproblems
 def test_the_inf_sup_test_passes_the_box_and_fails_the_triangle_mesh_as_chapelle_and_bathe_predict():
     """The numerical inf-sup test (Chapelle & Bathe 1993): equal-order interpolation on triangles (P1-P1) is
@@ -207,7 +202,7 @@ def test_the_inf_sup_test_passes_the_box_and_fails_the_triangle_mesh_as_chapelle
     from otmjax import infsup
 
     box = [infsup.global_inf_sup(scenes.get("strip-footing", spacing=h)[0]) for h in (1.0, 0.5)]
-    tri = [infsup.global_inf_sup(_triangle_footing(h)) for h in (1.0, 0.5)]
+    tri = [infsup.global_inf_sup(triangle_mesh_footing(h)) for h in (1.0, 0.5)]
     assert min(box) >= 0.9 and abs(box[1] - box[0]) < 0.02, box
     assert tri[0] < 0.02 and tri[1] < tri[0] / 2.5, tri
 
@@ -222,7 +217,7 @@ def test_auto_stabilizes_the_triangle_mesh_whose_pressure_modes_show_at_the_poin
     from otmjax import infsup
     from otmjax.stabilization import LOCAL, choose
 
-    box, tri = scenes.get("strip-footing", spacing=0.5)[0], _triangle_footing(0.5)
+    box, tri = scenes.get("strip-footing", spacing=0.5)[0], triangle_mesh_footing(0.5)
     assert infsup.region_inf_sup(box)[0][0] > 0.84 and infsup.region_inf_sup(tri)[0][0] < 0.5
     assert choose(box)[0] == NONE
     strategy, why = choose(tri)
