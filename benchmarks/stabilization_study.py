@@ -293,37 +293,48 @@ def _sample(ref_x, ref_v, x, k=4):
     return (w * ref_v[near]).sum(1) / w.sum(1)
 
 
-def cut(t_end=10.0):
+def _cut_run(cells, stabilization, t_end):
+    """One run of the cut at ``cells`` cells (Δt = 1 ms × 12 / cells): (snapshots, the strip's vertical reaction
+    [kN/m] averaged over the 0.25 s before each of CUT_TIMES (it rings with the soil's waves), wall seconds,
+    the strategy that ran, points)."""
     import otmjax
     from otmjax.scenes.vertical_cut import cut as cut_scene
 
+    scene, params = cut_scene(cells=cells, snapshot_times=CUT_TIMES, t_end=t_end)
+    clock = stopwatch()
+    dt = 1e-3 * 12 / cells
+    res = otmjax.simulate(scene, params, t_end=t_end, dt=dt, stabilization=stabilization, chunk=500,
+                          saveat=otmjax.SaveAt(times=CUT_TIMES, every=round(0.01 / dt), fn=otmjax.reaction_force))
+    times, force = np.asarray(res.times), np.asarray(res.saved)[:, 1]
+    reaction = {t: float(force[(times > t - 0.25 - 1e-9) & (times <= t + 1e-9)].mean()) / 1e3 for t in CUT_TIMES}
+    return res.snapshots, reaction, clock(), res.info["stabilization"], len(scene.points)
+
+
+def _cut_compare(coarse_snaps, fine_snaps):
+    """{t: (coarse roughness, fine roughness, rms and max of coarse − fine at the coarse points, coarse and fine
+    max pw)} [kPa], the fine field read at each coarse point from its 4 nearest."""
+    out = {}
+    for coarse, fine in zip(coarse_snaps, fine_snaps):
+        if coarse["t"] == 0.0:
+            continue
+        x, pw = np.asarray(coarse["points_x"]), np.asarray(coarse["points_pw"])
+        fx, fpw = np.asarray(fine["points_x"]), np.asarray(fine["points_pw"])
+        e = pw - _sample(fx, fpw, x)
+        out[coarse["t"]] = (field_roughness(x, pw) / 1e3, field_roughness(fx, fpw) / 1e3,
+                            float(np.sqrt(np.mean(e**2)) / 1e3), float(np.abs(e).max() / 1e3),
+                            float(pw.max() / 1e3), float(fpw.max() / 1e3))
+    return out
+
+
+def cut(t_end=10.0):
     rows = []
     for name in CUT_STRATEGIES:
-        snaps, reaction = {}, {}
-        for cells in (12, 24):
-            scene, params = cut_scene(cells=cells, snapshot_times=CUT_TIMES, t_end=t_end)
-            clock = stopwatch()
-            dt = 1e-3 * 12 / cells
-            res = otmjax.simulate(scene, params, t_end=t_end, dt=dt, stabilization=name, chunk=500,
-                                  saveat=otmjax.SaveAt(times=CUT_TIMES, every=round(0.01 / dt), fn=otmjax.reaction_force))
-            snaps[cells] = (res.snapshots, clock())
-            times, force = np.asarray(res.times), np.asarray(res.saved)[:, 1]  # the strip's vertical reaction
-            # mean over the 0.25 s before t: the strip's reaction rings with the soil's waves
-            reaction[cells] = {t: float(force[(times > t - 0.25 - 1e-9) & (times <= t + 1e-9)].mean()) / 1e3
-                               for t in CUT_TIMES}
-            chosen = res.info["stabilization"]
-        row = {"strategy": name, "ran": chosen, "wall_s": {c: w for c, (_, w) in snaps.items()},
-               "reaction_kn_per_m": reaction}
-        for coarse, fine in zip(*(snaps[c][0] for c in (12, 24))):
-            if coarse["t"] == 0.0:
-                continue
-            x, pw = np.asarray(coarse["points_x"]), np.asarray(coarse["points_pw"])
-            e = pw - _sample(np.asarray(fine["points_x"]), np.asarray(fine["points_pw"]), x)
-            row[f"t={coarse['t']:g}"] = {
-                "roughness_kpa": field_roughness(x, pw) / 1e3, "roughness_h2_kpa": field_roughness(
-                    np.asarray(fine["points_x"]), np.asarray(fine["points_pw"])) / 1e3,
-                "max_pw_kpa": float(pw.max() / 1e3), "vs_h2_rms_kpa": float(np.sqrt(np.mean(e**2)) / 1e3),
-                "vs_h2_max_kpa": float(np.abs(e).max() / 1e3)}
+        runs = {cells: _cut_run(cells, name, t_end) for cells in (12, 24)}
+        row = {"strategy": name, "ran": runs[24][3], "wall_s": {c: r[2] for c, r in runs.items()},
+               "reaction_kn_per_m": {c: r[1] for c, r in runs.items()}}
+        for t, (rough, rough_fine, rms, big, peak, _) in _cut_compare(runs[12][0], runs[24][0]).items():
+            row[f"t={t:g}"] = {"roughness_kpa": rough, "roughness_h2_kpa": rough_fine, "max_pw_kpa": peak,
+                               "vs_h2_rms_kpa": rms, "vs_h2_max_kpa": big}
         rows.append(row)
         print(row, flush=True)
     return rows
@@ -389,33 +400,16 @@ PARTS = ("column", "column_probes", "footing", "footing_readings", "column75", "
 
 
 def cut_h4(t_end=10.0):
-    import otmjax
-    from otmjax.scenes.vertical_cut import cut as cut_scene
-
-    out, snaps = {}, {}
+    out, runs = {}, {}
     for cells in (24, 48):
-        scene, params = cut_scene(cells=cells, snapshot_times=CUT_TIMES, t_end=t_end)
-        dt = 1e-3 * 12 / cells
-        clock = stopwatch()
-        res = otmjax.simulate(scene, params, t_end=t_end, dt=dt, stabilization="auto", chunk=500,
-                              saveat=otmjax.SaveAt(times=CUT_TIMES, every=round(0.01 / dt), fn=otmjax.reaction_force))
-        times, force = np.asarray(res.times), np.asarray(res.saved)[:, 1]
-        reaction = {t: float(force[(times > t - 0.25 - 1e-9) & (times <= t + 1e-9)].mean()) / 1e3 for t in CUT_TIMES}
-        snaps[cells] = res.snapshots
-        out[cells] = {"wall_s": clock(), "ran": res.info["stabilization"], "reaction_kn_per_m": reaction,
-                      "points": len(scene.points)}
+        runs[cells] = _cut_run(cells, "auto", t_end)
+        _, reaction, wall, ran, points = runs[cells]
+        out[cells] = {"wall_s": wall, "ran": ran, "reaction_kn_per_m": reaction, "points": points}
         print(cells, out[cells], flush=True)
-    for coarse, fine in zip(snaps[24], snaps[48]):
-        if coarse["t"] == 0.0:
-            continue
-        x, pw = np.asarray(coarse["points_x"]), np.asarray(coarse["points_pw"])
-        e = pw - _sample(np.asarray(fine["points_x"]), np.asarray(fine["points_pw"]), x)
-        out[f"t={coarse['t']:g}"] = {
-            "roughness_h2_kpa": field_roughness(x, pw) / 1e3,
-            "roughness_h4_kpa": field_roughness(np.asarray(fine["points_x"]), np.asarray(fine["points_pw"])) / 1e3,
-            "h2_vs_h4_rms_kpa": float(np.sqrt(np.mean(e**2)) / 1e3), "h2_vs_h4_max_kpa": float(np.abs(e).max() / 1e3),
-            "max_pw_h4_kpa": float(np.asarray(fine["points_pw"]).max() / 1e3)}
-        print(coarse["t"], out[f"t={coarse['t']:g}"], flush=True)
+    for t, (rough, rough_fine, rms, big, _, peak_fine) in _cut_compare(runs[24][0], runs[48][0]).items():
+        out[f"t={t:g}"] = {"roughness_h2_kpa": rough, "roughness_h4_kpa": rough_fine, "h2_vs_h4_rms_kpa": rms,
+                           "h2_vs_h4_max_kpa": big, "max_pw_h4_kpa": peak_fine}
+        print(t, out[f"t={t:g}"], flush=True)
     return out
 
 
