@@ -55,16 +55,15 @@ class Operators:
         model = build_model(scene, params, NONE)
         s0 = initial_state(model, params)
         mask = np.asarray(s0.mask)
-        self.scene = scene
         self.nbr = np.asarray(s0.nbr)
-        self.Nv = np.where(mask, np.asarray(s0.N), 0.0)
+        values = np.where(mask, np.asarray(s0.N), 0.0)
         self.dN = np.where(mask[..., None], np.asarray(s0.dN), 0.0)
         self.V = np.asarray(s0.volume)
         self.xp = np.asarray(s0.xp)
-        n_points, width = self.Nv.shape
+        n_points, width = values.shape
         self.n_nodes, self.d = scene.nodes.shape
         rows = np.repeat(np.arange(n_points), width)
-        self.N = sp.csr_matrix((self.Nv.ravel(), (rows, self.nbr.ravel())), shape=(n_points, self.n_nodes))
+        self.N = sp.csr_matrix((values.ravel(), (rows, self.nbr.ravel())), shape=(n_points, self.n_nodes))
         # every node a point's stencil touches (its gradient may be nonzero where N is ~0)
         touch = sp.csr_matrix((np.where(mask, 1.0, 0.0).ravel(), (rows, self.nbr.ravel())), shape=self.N.shape)
         self.touch, self.touch_by_node = touch.tocsr(), touch.T.tocsr()
