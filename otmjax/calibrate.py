@@ -363,10 +363,10 @@ def _descend(compile_iterate, coords, optimizer, steps, tol, kwargs, scene, para
 def _steps_needed(scene, params, kwargs, factor):
     """``params -> steps`` a run at dt_factor × its bound needs (``adjoint.Bounded``'s choice, on the host):
     the model and first state built once (only k and τ0 move the bound here)."""
-    from .step import build_model, initial_state
+    from .step import build_model, rest_state
 
     model = build_model(scene, params, run_stabilization(scene, kwargs))
-    state, dt_crit = initial_state(model, params), critical_time_step(scene, params)
+    state, dt_crit = rest_state(model, params), critical_time_step(scene, params)
 
     def steps(p):
         return int(bounded_steps(model, p, state, kwargs["t_end"], 2**30, factor, dt_crit)[1])

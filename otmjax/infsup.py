@@ -49,11 +49,11 @@ class Operators:
 
         from .params import Params
         from .stabilization import NONE
-        from .step import build_model, initial_state
+        from .step import build_model, rest_state
 
         params = Params()  # the LME locality γ at its default: the layout's shape functions
         model = build_model(scene, params, NONE)
-        s0 = initial_state(model, params)
+        s0 = rest_state(model, params)
         mask = np.asarray(s0.mask)
         self.nbr = np.asarray(s0.nbr)
         values = np.where(mask, np.asarray(s0.N), 0.0)

@@ -53,10 +53,10 @@ def points_pw(scene, params, snapshot):
     import jax.numpy as jnp
 
     from .stabilization import get
-    from .step import build_model, initial_state
+    from .step import build_model, rest_state
 
     model = build_model(scene, params, get("none"))
-    state = initial_state(model, params)
+    state = rest_state(model, params)
     return np.asarray(model.stencil(state).interpolate(jnp.asarray(snapshot[coefficients_key(snapshot)], state.pw.dtype)))
 
 

@@ -32,7 +32,7 @@ from .runcontrol import Interrupts, warn_predicted_wall, warn_run_length
 from .scene import Scene
 from .state import State
 from .step import Model, build_model, node_field
-from .step import initial_state as _initial_state
+from .step import rest_state as _rest_state
 from .timestep import choose_time_step
 
 
@@ -113,12 +113,6 @@ def _snapshot(model, s: State) -> dict:
         "points_sigma_total": np.asarray(s.sigma - pw_p[:, None, None] * jnp.eye(s.sigma.shape[-1], dtype=s.pw.dtype)),
         "points_J": np.asarray(s.J), "points_eps_p": np.asarray(s.eps_p),
     }
-
-
-@eqx.filter_jit
-def _rest_state(model, params, dtype):
-    """The state at rest, compiled once per scene shape (op by op it took ~1 s of every call's set-up)."""
-    return _initial_state(model, params, dtype)
 
 
 def _is_traced(tree) -> bool:

@@ -30,7 +30,7 @@ from .kinematics import (
 from .momentum import lumped_matrices
 from .params import Params
 from .scene import Scene
-from .step import build_model, initial_state
+from .step import build_model, rest_state
 from .timestep import choose_time_step, critical_time_step
 
 _EVOLVING = ("u", "v", "a", "a_pw", "pw", "pw_rate", "xp", "H")
@@ -49,14 +49,14 @@ def simulate_time_step(scene: Scene, params: Params, *, stabilization="none", dt
     """The time step ``simulate`` chooses by default: ``dt_factor`` × the smaller of the CFL and the
     pore-pressure diffusion bounds (the latter includes the stabilization's α-Laplacian)."""
     model = build_model(scene, params, _stabilization.get(stabilization, scene).fully_on())
-    return choose_time_step(model, params, initial_state(model, params), None, dt_factor)[0]
+    return choose_time_step(model, params, rest_state(model, params), None, dt_factor)[0]
 
 
 def _linearized(scene, params, integrator, stabilization, cfl, dt=None):
     """(amplification matrix, dt, unravel of z, model, state at rest)."""
     integ = _integrators.get(integrator)
     model = build_model(scene, params, _stabilization.get(stabilization, scene, integ).fully_on())
-    s0 = initial_state(model, params)
+    s0 = rest_state(model, params)
     dt = cfl * critical_time_step(scene, params) if dt is None else float(dt)
     z0, unravel = ravel_pytree({k: getattr(s0, k) for k in _EVOLVING})
     X = jnp.asarray(scene.nodes, z0.dtype)

@@ -26,7 +26,7 @@ from .params import Params, field_names
 from .regions import split_name
 from .scene import Scene
 from .simulate import simulate
-from .step import build_model, initial_state
+from .step import build_model, rest_state
 from .timestep import critical_time_step, diffusion_time_step
 
 _SIMULATE_DEFAULTS = {name: p.default for name, p in inspect.signature(simulate).parameters.items()}
@@ -117,7 +117,7 @@ def time_step(scene: Scene, params_list, sim_kwargs: dict) -> float:
     bound = min(critical_time_step(scene, p) for p in params_list)
     for p in params_list:
         model = build_model(scene, p, stab)
-        bound = min(bound, diffusion_time_step(model, p, initial_state(model, p)))
+        bound = min(bound, diffusion_time_step(model, p, rest_state(model, p)))
     return factor * bound
 
 
