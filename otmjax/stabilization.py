@@ -55,8 +55,10 @@ Each strategy changes two coefficients of the discrete mass balance, with α = �
   is inf-sup unstable (min λ 5.5e-4 at 0.25 m, falling as h²; the box 0.96 at every h), and ``auto`` now
   stabilizes it (2.291 MPa as the field, 2.303 from the points, session 18). The elastic cut with 2 × 2
   points per cell, measured rough (1.9 % of its peak), fails the test too (3.5e-2). What it costs: the
-  layout's model built once more (~20 s the first time for a scene's shapes; the verdict kept by layout) and
-  0.1-6 s of patch eigenproblems a scene (measured). Not the default yet: unstabilized, the equal-order mode,
+  layout's state at rest (``step.rest_state``, the compilation simulate then reuses when the scene's params
+  have the default's structure: the consolidation column's first run 25.0 s with auto, 25.6 s none; a
+  layered scene's params differ, +5 s for the two-layer column), the verdict kept by layout, and 0.1-6 s
+  of patch eigenproblems a scene (measured). Not the default yet: unstabilized, the equal-order mode,
   zero at the points of a structured layout, shows between them, where probes read it through the LME
   coefficients (the column at the node depths against h/4: 0.31 / 2.0 Pa max at 0.05 / 0.5 s, adaptive
   0.20 / 0.91; the box footing's probe A 1.067 MPa against 2.257), unless they read from the points
