@@ -3,6 +3,9 @@
 - **column** (the paper's §5.1, graded 0.5/0.25 m): pw *at the material points* of each strategy's run
   against the unstabilized leapfrog refined to h/4 (to 0.5 s) and h/2 (to 2 s), read at the same
   positions through the refined run's LME field: max and rms error at 0.05, 0.5 and 2 s.
+- **combos** (``combos``): the integrator × stabilization pairings of the README's table (leapfrog and
+  predictor–corrector) on the same column to 7.5 s, judged as ``column`` at 0.05, 0.5 and 2 s and against
+  Terzaghi at the points at 7.5 s (below 1 m, in the top metre, the field's largest value).
 - **column at the probes** (``column_probes``): the same errors at the centre line's node depths, where
   probes read the field, each run read from its points (as probes read it) and through its LME
   coefficients (the equal-order mode is zero at the points, not between them), against the h/4 run's points.
@@ -68,27 +71,74 @@ def _read(scene, params, nodal, positions):
     return {t: (N * pw[nbr]).sum(1) for t, pw in nodal.items()}
 
 
-def column():
-    import otmjax
-    from otmjax import scenes
-
-    rows = []
-    coarse, params = scenes.consolidation(snapshot_times=(0.05, 0.5, 2.0), t_end=2.0)
-    points = np.asarray(coarse.points)
+def _column_refs(points):
+    """{t: (label, pw)}: the unstabilized leapfrog refined to h/4 (0.05, 0.5 s) and h/2 (2 s), read through
+    its LME field at ``points``."""
     refs = {}
     for level, t_end, times in ((2, 0.5, (0.05, 0.5)), (1, 2.0, (2.0,))):
         clock = stopwatch()
         sc, p, nodal = _column_field(level, t_end, times)
         refs.update({t: (f"h/{2**level}", v) for t, v in _read(sc, p, nodal, points).items()})
         print(f"reference h/{2**level} to {t_end} s: {clock():.0f} s", flush=True)
+    return refs
+
+
+def _errors(e):
+    return {"max": float(np.abs(e).max()), "rms": float(np.sqrt(np.mean(e**2)))}
+
+
+def column():
+    import otmjax
+    from otmjax import scenes
+
+    rows = []
+    coarse, params = scenes.consolidation(snapshot_times=(0.05, 0.5, 2.0), t_end=2.0)
+    refs = _column_refs(np.asarray(coarse.points))
     for name in COLUMN_STRATEGIES:
         res = otmjax.simulate(coarse, params, stabilization=name, chunk=2000)
         row = {"strategy": name}
         for snap in res.snapshots:
             t = round(snap["t"], 2)
             label, ref = refs[t]
-            e = np.asarray(snap["points_pw"]) - ref
-            row[f"t={t:g}"] = {"reference": label, "max": float(np.abs(e).max()), "rms": float(np.sqrt(np.mean(e**2)))}
+            row[f"t={t:g}"] = {"reference": label, **_errors(np.asarray(snap["points_pw"]) - ref)}
+        rows.append(row)
+        print(row, flush=True)
+    return rows
+
+
+COMBOS = ([("leapfrog", s) for s in ("none", "auto") + COLUMN_STRATEGIES[1:]]
+          + [("predictor-corrector", s) for s in ("none", "auto", "adaptive", "projection", "stable-pairing")])
+
+
+def combos():
+    """The README's integrator × stabilization table in the field: each pairing's pw at the column's points
+    against the refined unstabilized leapfrog (h/4 at 0.05 and 0.5 s, h/2 at 2 s; ``column``'s references),
+    and at 7.5 s against Terzaghi at the points: the largest error below 1 m and in the top metre (the
+    drained boundary layer) and the field's largest value at the points (load 100 Pa)."""
+    import otmjax
+    from otmjax import scenes
+
+    coarse, params = scenes.consolidation(snapshot_times=(0.05, 0.5, 2.0, 7.5), t_end=7.5)
+    points = np.asarray(coarse.points)
+    depth = coarse.nodes[:, 1].max() - points[:, 1]
+    refs = _column_refs(points)
+    rows = []
+    for integrator, name in COMBOS:
+        clock = stopwatch()
+        res = otmjax.simulate(coarse, params, integrator=integrator, stabilization=name, chunk=2000)
+        div = res.info["diverged_at"]
+        row = {"integrator": integrator, "strategy": name, "ran": res.info["stabilization"], "wall_s": clock(),
+               "run": f"diverged at t = {div['t']:.3g} s" if div else "completed"}
+        for snap in res.snapshots:
+            t, pw = round(snap["t"], 2), np.asarray(snap["points_pw"])
+            if not np.all(np.isfinite(pw)):
+                continue
+            if t in refs:
+                row[f"t={t:g}"] = {"reference": refs[t][0], **_errors(pw - refs[t][1])}
+            elif t == 7.5:
+                e = pw - scenes.terzaghi_reference(coarse, params, depth, snap["t"])
+                row["t=7.5"] = {"reference": "Terzaghi", "max_below_1m": float(np.abs(e[depth >= 1.0]).max()),
+                                "max_top_1m": float(np.abs(e[depth < 1.0]).max()), "field_max": float(pw.max())}
         rows.append(row)
         print(row, flush=True)
     return rows
@@ -395,7 +445,7 @@ def _modes_figure(shapes):
     plt.close(fig)
 
 
-PARTS = ("column", "column_probes", "footing", "footing_readings", "column75", "terzaghi", "wave", "cut", "modes",
+PARTS = ("column", "combos", "column_probes", "footing", "footing_readings", "column75", "terzaghi", "wave", "cut", "modes",
          "cut_h4", "infsup")
 
 
