@@ -249,5 +249,3 @@ def rest_state(model: Model, params: Params, dtype=None) -> State:
     test, the time-step bounds, the stability harness): op by op it recompiled every op for each new shape
     (a 4 m two-layer column at 0.25 m: 15.1 s eagerly, 3.8 s compiled, the same state to round-off)."""
     return initial_state(model, params, dtype)
-
-
