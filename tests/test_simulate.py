@@ -31,6 +31,25 @@ def test_rest_stays_at_rest():
     assert np.abs(np.asarray(s.J) - 1).max() < 1e-15
 
 
+def test_the_compiled_state_at_rest_is_the_state_built_op_by_op():
+    # Reference: initial_state run eagerly. rest_state (what simulate and the host's set-up use) is the same
+    # function compiled, so every field agrees to round-off: XLA's fusion reorders sums, ~1e-16 relative
+    # (3e-14 Pa-scale absolute measured on a layered column), far below 1e-12 of each field's scale.
+    import jax
+
+    from otmjax.stabilization import get
+    from otmjax.step import build_model, initial_state, rest_state
+
+    scene, params = small_column(height=2.0)
+    model = build_model(scene, params, get("adaptive", scene))
+    eager, compiled = initial_state(model, params), rest_state(model, params)
+    for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(eager), jax.tree_util.tree_leaves(compiled)):
+        a, b = np.asarray(a), np.asarray(b)
+        assert a.shape == b.shape and a.dtype == b.dtype, jax.tree_util.keystr(path)
+        scale = max(1.0, float(np.abs(a).max())) if a.size else 1.0
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * scale, err_msg=jax.tree_util.keystr(path))
+
+
 def test_undrained_front_travels_at_p_wave_speed():
     # A step load on an (almost) undrained column sends a pressure front down at Vc (Eq. 14). The front
     # is the time the pw at a probe first reaches half the undrained value q·Q/(D+Q); its speed between
