@@ -87,23 +87,38 @@ def _errors(e):
     return {"max": float(np.abs(e).max()), "rms": float(np.sqrt(np.mean(e**2)))}
 
 
-def column():
+def _judge(coarse, params, refs, integrator, name):
+    """One pairing's run of the column ``coarse`` (its snapshots): pw at the points against ``refs`` (``_column_refs``)
+    and, at 7.5 s, against Terzaghi at the points (below 1 m, the top metre, the field's largest value)."""
     import otmjax
     from otmjax import scenes
 
-    rows = []
+    depth = coarse.nodes[:, 1].max() - np.asarray(coarse.points)[:, 1]
+    clock = stopwatch()
+    res = otmjax.simulate(coarse, params, integrator=integrator, stabilization=name, chunk=2000)
+    div = res.info["diverged_at"]
+    row = {"integrator": integrator, "strategy": name, "ran": res.info["stabilization"], "wall_s": clock(),
+           "run": f"diverged at t = {div['t']:.3g} s" if div else "completed"}
+    for snap in res.snapshots:
+        t, pw = round(snap["t"], 2), np.asarray(snap["points_pw"])
+        if not np.all(np.isfinite(pw)):
+            continue
+        if t in refs:
+            row[f"t={t:g}"] = {"reference": refs[t][0], **_errors(pw - refs[t][1])}
+        elif t == 7.5:
+            e = pw - scenes.terzaghi_reference(coarse, params, depth, snap["t"])
+            row["t=7.5"] = {"reference": "Terzaghi", "max_below_1m": float(np.abs(e[depth >= 1.0]).max()),
+                            "max_top_1m": float(np.abs(e[depth < 1.0]).max()), "field_max": float(pw.max())}
+    print(row, flush=True)
+    return row
+
+
+def column():
+    from otmjax import scenes
+
     coarse, params = scenes.consolidation(snapshot_times=(0.05, 0.5, 2.0), t_end=2.0)
     refs = _column_refs(np.asarray(coarse.points))
-    for name in COLUMN_STRATEGIES:
-        res = otmjax.simulate(coarse, params, stabilization=name, chunk=2000)
-        row = {"strategy": name}
-        for snap in res.snapshots:
-            t = round(snap["t"], 2)
-            label, ref = refs[t]
-            row[f"t={t:g}"] = {"reference": label, **_errors(np.asarray(snap["points_pw"]) - ref)}
-        rows.append(row)
-        print(row, flush=True)
-    return rows
+    return [_judge(coarse, params, refs, "leapfrog", name) for name in COLUMN_STRATEGIES]
 
 
 COMBOS = ([("leapfrog", s) for s in ("none", "auto") + COLUMN_STRATEGIES[1:]]
@@ -115,33 +130,11 @@ def combos():
     against the refined unstabilized leapfrog (h/4 at 0.05 and 0.5 s, h/2 at 2 s; ``column``'s references),
     and at 7.5 s against Terzaghi at the points: the largest error below 1 m and in the top metre (the
     drained boundary layer) and the field's largest value at the points (load 100 Pa)."""
-    import otmjax
     from otmjax import scenes
 
     coarse, params = scenes.consolidation(snapshot_times=(0.05, 0.5, 2.0, 7.5), t_end=7.5)
-    points = np.asarray(coarse.points)
-    depth = coarse.nodes[:, 1].max() - points[:, 1]
-    refs = _column_refs(points)
-    rows = []
-    for integrator, name in COMBOS:
-        clock = stopwatch()
-        res = otmjax.simulate(coarse, params, integrator=integrator, stabilization=name, chunk=2000)
-        div = res.info["diverged_at"]
-        row = {"integrator": integrator, "strategy": name, "ran": res.info["stabilization"], "wall_s": clock(),
-               "run": f"diverged at t = {div['t']:.3g} s" if div else "completed"}
-        for snap in res.snapshots:
-            t, pw = round(snap["t"], 2), np.asarray(snap["points_pw"])
-            if not np.all(np.isfinite(pw)):
-                continue
-            if t in refs:
-                row[f"t={t:g}"] = {"reference": refs[t][0], **_errors(pw - refs[t][1])}
-            elif t == 7.5:
-                e = pw - scenes.terzaghi_reference(coarse, params, depth, snap["t"])
-                row["t=7.5"] = {"reference": "Terzaghi", "max_below_1m": float(np.abs(e[depth >= 1.0]).max()),
-                                "max_top_1m": float(np.abs(e[depth < 1.0]).max()), "field_max": float(pw.max())}
-        rows.append(row)
-        print(row, flush=True)
-    return rows
+    refs = _column_refs(np.asarray(coarse.points))
+    return [_judge(coarse, params, refs, integrator, name) for integrator, name in COMBOS]
 
 
 def column_probes():
