@@ -57,8 +57,8 @@ Each strategy changes two coefficients of the discrete mass balance, with Î± = Ï
   points per cell, measured rough (1.9 % of its peak), fails the test too (3.5e-2). What it costs: the
   layout's state at rest (``step.rest_state``, the compilation simulate then reuses when the scene's params
   have the default's structure: the consolidation column's first run 25.0 s with auto, 25.6 s none; a
-  layered scene's params differ: the two-layer column 30.0 s, 18.0 none), the verdict kept by layout, and 0.1-6 s
-  of patch eigenproblems a scene (measured). Not the default yet: unstabilized, the equal-order mode,
+  layered scene's params differ: the two-layer column 30.0 s, 18.0 none), the verdict kept by layout, and
+  0.1-6 s of patch eigenproblems a scene (measured). Not the default yet: unstabilized, the equal-order mode,
   zero at the points of a structured layout, shows between them, where probes read it through the LME
   coefficients (the column at the node depths against h/4: 0.31 / 2.0 Pa max at 0.05 / 0.5 s, adaptive
   0.20 / 0.91; the box footing's probe A 1.067 MPa against 2.257), unless they read from the points
