@@ -33,7 +33,7 @@
 - **modes**: the least damped eigenmodes of the linearized step (``stability.modes``) of a permeable
   column (k = 0.05 m/s, Kw = 1e9 Pa) at h and h/2: the slow-decaying skeleton modes' frequency ∝ 1/h.
 
-    python -m benchmarks.stabilization_study   # ~35 min on 2 cores -> results/stabilization_study.json
+    python -m benchmarks.stabilization_study   # ~70 min on 2 cores (cut_h4 ~25, combos ~10) -> results/stabilization_study.json
     python -m benchmarks.stabilization_study --only cut   # one part -> results/stabilization_study_cut.json
 """
 
@@ -101,8 +101,10 @@ def _judge(coarse, params, refs, integrator, name):
            "run": f"diverged at t = {div['t']:.3g} s" if div else "completed"}
     for snap in res.snapshots:
         t, pw = round(snap["t"], 2), np.asarray(snap["points_pw"])
-        if not np.all(np.isfinite(pw)):
+        if div or not np.all(np.isfinite(pw)):  # a diverged run is reported by its "run", not scored
             continue
+        if t not in refs and t != 7.5:
+            raise ValueError(f"a snapshot at t = {snap['t']} s has no reference")
         if t in refs:
             row[f"t={t:g}"] = {"reference": refs[t][0], **_errors(pw - refs[t][1])}
         elif t == 7.5:

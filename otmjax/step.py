@@ -243,9 +243,15 @@ def initial_state(model: Model, params: Params, dtype=None) -> State:
     return eqx.tree_at(lambda s: (s.a, s.a_pw), state, (a, a_pw))
 
 
-@eqx.filter_jit
 def rest_state(model: Model, params: Params, dtype=None) -> State:
-    """``initial_state`` compiled once per scene shape, for the host's set-up (``simulate``, ``auto``'s layout
-    test, the time-step bounds, the stability harness): op by op it recompiled every op for each new shape
-    (a 4 m two-layer column at 0.25 m: 15.1 s eagerly, 3.8 s compiled, the same state to round-off)."""
+    """``initial_state`` compiled, once per scene configuration and params structure, for the host's set-up
+    (``simulate``, ``auto``'s layout test, the time-step bounds, the stability harness): op by op it
+    recompiled every op for each new shape (a 4 m two-layer column at 0.25 m: 15.1 s eagerly, 3.8 s
+    compiled, the same state to round-off). ``dtype`` is normalised first, so every caller (with or
+    without it, as a numpy or a JAX type) shares one compilation."""
+    return _compiled_rest_state(model, params, np.dtype(dtype or jnp.result_type(float)))
+
+
+@eqx.filter_jit
+def _compiled_rest_state(model, params, dtype):
     return initial_state(model, params, dtype)

@@ -43,7 +43,9 @@ def test_the_compiled_state_at_rest_is_the_state_built_op_by_op():
     scene, params = small_column(height=2.0)
     model = build_model(scene, params, get("adaptive", scene))
     eager, compiled = initial_state(model, params), rest_state(model, params)
-    for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(eager), jax.tree_util.tree_leaves(compiled)):
+    assert jax.tree_util.tree_structure(eager) == jax.tree_util.tree_structure(compiled)
+    for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(eager), jax.tree_util.tree_leaves(compiled),
+                            strict=True):
         a, b = np.asarray(a), np.asarray(b)
         assert a.shape == b.shape and a.dtype == b.dtype, jax.tree_util.keystr(path)
         scale = max(1.0, float(np.abs(a).max())) if a.size else 1.0
