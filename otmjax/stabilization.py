@@ -56,9 +56,10 @@ Each strategy changes two coefficients of the discrete mass balance, with α = �
   stabilizes it (2.291 MPa as the field, 2.303 from the points, session 18). The elastic cut with 2 × 2
   points per cell, measured rough (1.9 % of its peak), fails the test too (3.5e-2). What it costs: the
   layout's state at rest (``step.rest_state``, the compilation simulate then reuses when the scene's params
-  have the default's structure: the consolidation column's first run 25.0 s with auto, 25.6 s none; a
-  layered scene's params differ: the two-layer column 30.0 s, 18.0 none), the verdict kept by layout, and
-  0.1-6 s of patch eigenproblems a scene (measured). Not the default yet: unstabilized, the equal-order mode,
+  have the default's structure) and the patches: a first run in a fresh process, alternated with none, of
+  the consolidation column 17.8 / 15.8 s against 16.2 / 14.5 s, of the two-layer column (layered params: the
+  state compiled twice) 20.7 / 24.0 s against 19.6 / 20.1 s; the verdict is kept by layout; 0.1-6 s of patch
+  eigenproblems on the larger scenes (measured). Not the default yet: unstabilized, the equal-order mode,
   zero at the points of a structured layout, shows between them, where probes read it through the LME
   coefficients (the column at the node depths against h/4: 0.31 / 2.0 Pa max at 0.05 / 0.5 s, adaptive
   0.20 / 0.91; the box footing's probe A 1.067 MPa against 2.257), unless they read from the points
