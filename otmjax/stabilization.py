@@ -260,8 +260,7 @@ def region_mask(scene, on) -> np.ndarray:
 def plastic_mask(scene) -> np.ndarray:
     """(P,) 1 at the points of regions whose law is plastic, 0 elsewhere; a scalar for a scene without
     regions (1 if its law is plastic)."""
-    plastic = np.array([law.plastic for law in _laws(scene)], dtype=float)
-    return plastic[np.asarray(scene.point_region)] if scene.regions else plastic[0]
+    return region_mask(scene, [i for i, law in enumerate(_laws(scene)) if law.plastic])
 
 
 def dynamic_weight(mass, v, storage, pw, q0: float):
