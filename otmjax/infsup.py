@@ -28,6 +28,7 @@ region and keeps its answer by layout.
 
 from __future__ import annotations
 
+import jax
 import numpy as np
 
 NU = 0.3  # Poisson's ratio of the reference tangent
@@ -42,7 +43,10 @@ class Operators:
     """The layout's discrete operators at rest (numpy / scipy.sparse): N (P × Nn) point values of nodal
     fields, the points' gradients ``dN`` (P, K, d) with their node indices ``nbr``, volumes ``V``, positions
     ``xp``, the free displacement components and the non-drained nodes. Built with the default Params (the
-    LME γ is all the layout's shape functions read) in JAX's default float type."""
+    LME γ is all the layout's shape functions read), in float64 whatever the run's precision: in float32 the
+    shape functions' round-off (~1e-7) makes the equal-order fields that are zero at the points look
+    visible to the test (``vis_tol``) and unfelt, so the oedometer column's λ read 3.7e-7 instead of 0.975
+    and ``auto`` stabilized it in float32 only (a smaller dt, 9,245 steps against 6,015; measured)."""
 
     def __init__(self, scene):
         import scipy.sparse as sp
@@ -52,14 +56,15 @@ class Operators:
         from .step import build_model, rest_state
 
         params = Params()  # the LME locality γ at its default: the layout's shape functions
-        model = build_model(scene, params, NONE)
-        s0 = rest_state(model, params)
-        mask = np.asarray(s0.mask)
-        self.nbr = np.asarray(s0.nbr)
-        values = np.where(mask, np.asarray(s0.N), 0.0)
-        self.dN = np.where(mask[..., None], np.asarray(s0.dN), 0.0)
-        self.V = np.asarray(s0.volume)
-        self.xp = np.asarray(s0.xp)
+        with jax.enable_x64(True):  # float64 for the test even in a float32 session (class docstring)
+            model = build_model(scene, params, NONE)
+            s0 = rest_state(model, params, np.float64)
+            mask = np.asarray(s0.mask)
+            self.nbr = np.asarray(s0.nbr)
+            values = np.where(mask, np.asarray(s0.N), 0.0)
+            self.dN = np.where(mask[..., None], np.asarray(s0.dN), 0.0)
+            self.V = np.asarray(s0.volume)
+            self.xp = np.asarray(s0.xp)
         n_points, width = values.shape
         self.n_nodes, self.d = scene.nodes.shape
         rows = np.repeat(np.arange(n_points), width)

@@ -207,6 +207,25 @@ def test_the_inf_sup_test_passes_the_box_and_fails_the_triangle_mesh_as_chapelle
     assert tri[0] < 0.02 and tri[1] < tri[0] / 2.5, tri
 
 
+def test_the_layout_verdict_does_not_depend_on_the_runs_precision():
+    # a float32 session built the test's operators in float32: the shape functions' round-off made the
+    # fields zero at the points look visible and unfelt (median λ 3.7e-7 against 0.975 on the oedometer
+    # column), so auto stabilized it in float32 only, with a smaller dt (9,245 steps against 6,015)
+    from otmjax import infsup
+
+    scene, _ = scenes.get("oedometer")
+    verdicts = []
+    for x64 in (False, True):
+        infsup._CACHE.clear()
+        infsup._VERDICTS.clear()
+        with jax.enable_x64(x64):
+            verdicts.append(infsup.region_inf_sup(scene))
+    (median32, min32), (median64, min64) = verdicts[0][0], verdicts[1][0]
+    # one float64 computation from scene arrays that float32 rounding may have touched: measured 2e-9 apart
+    assert median32 == pytest.approx(median64, rel=1e-6) and min32 == pytest.approx(min64, rel=1e-6)
+    assert median64 > infsup.THRESHOLD  # the box-like column passes: auto runs it unstabilized in both
+
+
 def test_auto_stabilizes_the_triangle_mesh_whose_pressure_modes_show_at_the_points_and_not_the_box():
     """The footing's box layout passes the patch inf-sup test (median λ 0.98 measured) and runs unstabilized;
     its triangle mesh (one point per triangle) fails it (0.42) and gets the local projection. Bars 0.84 / 0.5
