@@ -39,8 +39,8 @@ def _parser():
                    "when resuming)")
     r.add_argument("--integrator", default=None, help="leapfrog | predictor-corrector (default: leapfrog, or "
                    "the scene file's)")
-    r.add_argument("--stabilization", default=None, help="adaptive | auto | plastic | local | local-linear | projection | stable-pairing | dme | "
-                   "none (default: adaptive, or the scene file's; auto: chosen per scene, said in the summary)")
+    r.add_argument("--stabilization", default=None, help="auto | adaptive | plastic | local | local-linear | projection | stable-pairing | dme | "
+                   "none (default: auto, chosen per scene and said in the summary, or the scene file's)")
     r.add_argument("--unstabilized", action="store_true", help="stabilization none with the default integrator")
     r.add_argument("--tau0", type=float, default=None, help="stabilization factor τ0 of α = τ0 h/(ρ Vc)")
     r.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
@@ -130,6 +130,9 @@ def _main(argv=None) -> int:
         _outputs(args)
         start = load_checkpoint(args.resume) if args.resume else None
         stab = "none" if args.unstabilized else (args.stabilization or stabilization.DEFAULT)
+        if args.tau0 is not None:  # a τ0 the run would not use is refused, not silently ignored
+            stabilization.refuse_unused_tau0(["tau0"], scene, {"stabilization": stab, "integrator": args.integrator},
+                                             "the command line's --tau0")
         if args.record_every is None:
             t_end = scene.t_end if args.t_end is None else args.t_end
             record_every = _record_every(scene, params, args, t_end - (0.0 if start is None else start.state.t))

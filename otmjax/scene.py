@@ -64,10 +64,11 @@ class Scene(eqx.Module):
     capacity_slack: float = eqx.field(static=True, default=1.5)  # K = slack × the initial largest count (1 if never re-searched)
     lme_tol0: float = eqx.field(static=True, default=1e-6)  # LME cut-off: exp(-β r²) > tol0
     profile_x: float | None = eqx.field(static=True, default=None)  # vertical line for pw-vs-depth plots
-    # how probes and profiles read pw: "field", Σ N_a pw_a at the position (the LME field); "points", a
-    # quadratic fit through the nearest material points (``step.point_field_weights``: without the
-    # equal-order mode, which is zero at the points)
-    probe_reading: str = eqx.field(static=True, default="field")
+    # how probes and profiles read pw: "points" (default), a quadratic fit through the nearest material points
+    # (``step.point_field_weights``: without the equal-order mode, which is zero at the points and which the
+    # default, unstabilized where the layout allows, leaves in the coefficients); "field", Σ N_a pw_a at the
+    # position (the LME field)
+    probe_reading: str = eqx.field(static=True, default="points")
     regions: tuple = eqx.field(static=True, default=())  # region names
     point_region: Any = eqx.field(static=True, default=None, converter=as_labels)  # (P,) index into ``regions``
     region_materials: tuple = eqx.field(static=True, default=())  # one law per region; () = ``material``

@@ -27,7 +27,8 @@ by ``otmjax check FILE.toml``. Every error names the file, the table and the key
     "z=0.5" = [0.125, 0.5]
     [run]
     t_end = 1.3                             # integrator, stabilization, dt, dt_factor, record_every,
-                                            # snapshot_times, remap_every, neighbor_every
+                                            # snapshot_times, remap_every, neighbor_every,
+                                            # probe_reading ("points", the default, or "field")
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ BOUNDARY = {"fixed", "drained", "pressure", "traction", "plate", "displacement"}
 PLATE = {"force", "displacement", "history", "tangential"}
 PRESSURE = {"factor", "history"}
 RUN_SIMULATE = {"t_end", "integrator", "stabilization", "dt", "dt_factor", "record_every", "snapshot_times"}
-RUN_SCENE = {"remap_every", "neighbor_every"}
+RUN_SCENE = {"remap_every", "neighbor_every", "probe_reading"}
 LAWS = {"ehlers-eipper": materials.EhlersEipper, "neo-hookean": materials.NeoHookean,
         "drucker-prager": materials.DruckerPrager}
 
@@ -327,6 +328,13 @@ def _run(r, table):
                     registry.get(run[key])
             except (ValueError, TypeError) as err:
                 raise r.error("run", key, str(err)) from None
+    if "probe_reading" in run:
+        from .step import check_reading
+
+        try:
+            check_reading(run["probe_reading"])
+        except ValueError as err:
+            raise r.error("run", "probe_reading", str(err)) from None
     if "snapshot_times" in run:
         if not isinstance(run["snapshot_times"], list):
             raise r.error("run", "snapshot_times", "must be a list of times [s]")

@@ -198,11 +198,12 @@ def simulate(
             is refused before the first step unless ``check_cfl=False``. The step is adjusted down so
             that a whole number of steps ends exactly at t_end.
         integrator: "leapfrog" (default, stable undrained) or "predictor-corrector" (the paper's), or an
-            integrator object. stabilization: "adaptive" (default), "auto" (``stabilization.choose`` per
-            scene and integrator, its reason in ``info["stabilization_choice"]``), "plastic", "local",
-            "local-linear", "projection", "stable-pairing", "dme", "none" (``otmjax.stabilization``). Probes
-            read pw as the field Σ N_a pw_a, or from the material points where the scene's
-            ``probe_reading`` is "points".
+            integrator object. stabilization: "auto" (default: ``stabilization.choose`` per scene and
+            integrator, its reason in ``info["stabilization_choice"]``: none on elastic scenes whose layout
+            passes the inf-sup test, the local projection where a law is plastic or the layout fails),
+            "adaptive", "plastic", "local", "local-linear", "projection", "stable-pairing", "dme", "none"
+            (``otmjax.stabilization``). Probes read pw from the material points (the scene's
+            ``probe_reading``, default "points"), or as the field Σ N_a pw_a where it is "field".
         saveat: ``SaveAt(times, every, fn)``: snapshot times, record cadence and a function of the state
             recorded beside the probes (``Result.saved``); ``snapshot_times`` and ``record_every`` are
             shorthands for its first two.

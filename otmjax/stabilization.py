@@ -20,7 +20,7 @@ Each strategy changes two coefficients of the discrete mass balance, with α = �
   lumped (wide) gradient averages out, see only the compact term and are damped. Using the whole ü
   instead (the DME) would leave div div σ' - ρ div ü behind, which is zero only when undrained.
   Measured (REFERENCE E.4 item 7 set-up): early oscillation cut 6.5× at τ0 = 0.5, CFL 0.8.
-- ``adaptive`` (ours, the default): the projection with α scaled by one global weight
+- ``adaptive`` (ours; the default until session 20, now ``auto``'s): the projection with α scaled by one global weight
   W = tanh(K / (q0 U_w)) ∈ [0, 1), K = ½ Σ M v² the kinetic energy and U_w = ½ Σ S pw² the energy stored
   in the compressed pore water (``dynamic_weight``). W ≈ 1 while the response is wave-dominated (K ~ U_w:
   the undrained regime whose spurious pressure modes the stabilization exists to damp) and W → 0 as it
@@ -41,7 +41,7 @@ Each strategy changes two coefficients of the discrete mass balance, with α = �
   region it gives the adaptive one's numbers (column, vertical cut: within 10 % of its field error) for
   two more passes over the stencil (+5 % per step re-mapped, +25 % without, measured at 6,400 points).
 - ``plastic``: ``local`` with α zero at the points of elastic regions (``plastic_mask``).
-- ``auto`` (opt-in; ``choose``): a strategy per scene, region and integrator, said in ``info``. With the
+- ``auto`` (the default; ``choose``): a strategy per scene, region and integrator, said in ``info``. With the
   leapfrog, the local projection in the regions that need it: those with a plastic law (``plastic``) and
   those whose layout fails the numerical inf-sup test (``otmjax.infsup``: a pressure field at the points that
   the skeleton hardly feels, median patch λ < 0.6; ``regions_on``), ``none`` where no region does; with the
@@ -59,12 +59,15 @@ Each strategy changes two coefficients of the discrete mass balance, with α = �
   have the default's structure) and the patches: a first run in a fresh process, alternated with none, of
   the consolidation column 17.8 / 15.8 s against 16.2 / 14.5 s, of the two-layer column (layered params: the
   state compiled twice) 20.7 / 24.0 s against 19.6 / 20.1 s; the verdict is kept by layout; 0.1-6 s of patch
-  eigenproblems on the larger scenes (measured). Not the default yet: unstabilized, the equal-order mode,
-  zero at the points of a structured layout, shows between them, where probes read it through the LME
-  coefficients (the column at the node depths against h/4: 0.31 / 2.0 Pa max at 0.05 / 0.5 s, adaptive
-  0.20 / 0.91; the box footing's probe A 1.067 MPa against 2.257), unless they read from the points
-  (``Scene.probe_reading = "points"``: 0.041 / 0.39 Pa, 2.276 MPa), which is less accurate in a steep
-  drained boundary layer (1.1 % against 0.06 % of the load on the two-layer column).
+  eigenproblems on the larger scenes (measured). The default since session 20, with the probes reading the
+  material points (``Scene.probe_reading = "points"``, the default too): unstabilized, the equal-order mode,
+  zero at the points of a structured layout, shows between them, where the LME coefficients carry it (the
+  column at the node depths against h/4, read as the field: 0.31 / 2.0 Pa max at 0.05 / 0.5 s; the box
+  footing's probe A 1.067 MPa against 2.257), and read from the points it does not (0.041 / 0.39 Pa, 2.276
+  MPa; ``adaptive`` read as the field, the old default: 0.20 / 0.91 Pa, 2.284 MPa). What that costs, measured:
+  one node below a drained top while it consolidates the points' quadratic fit reads 1.1-1.3 % of the load
+  off (the two-layer column at 1-2 s; ``adaptive`` read as the field 0.66-0.75 %), and the triangle mesh's
+  probe A 2.303 MPa against ``adaptive``'s 2.283 (the box's h/4: 2.257).
 - ``local-linear`` (ours, for comparison): ``local`` with the gradient projected on linear fields per
   support (``linear_local_flux``) instead of constants: zero on any quadratic pw, at boundaries too, so a
   drained boundary layer of thickness ~h is pushed 10× less; still dissipative for any weights and still
@@ -174,7 +177,7 @@ LOCAL_LINEAR = Stabilization("local-linear", 0, 0, False, sensor_q0=0.01, local=
 
 STABILIZATIONS = {s.name: s for s in (NONE, DME, STABLE_PAIRING, PROJECTION, ADAPTIVE, LOCAL, PLASTIC, LOCAL_LINEAR)}
 AUTO = "auto"
-DEFAULT = "adaptive"  # simulate's, make_step's and the CLI's
+DEFAULT = AUTO  # simulate's, make_step's and the CLI's
 
 
 def choose(scene, integrator="leapfrog") -> tuple[Stabilization, str]:

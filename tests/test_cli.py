@@ -13,9 +13,19 @@ def test_run_writes_h5_and_plot(tmp_path, capsys):
     code = cli.main(["run", "terzaghi", "--t-end", "0.02", "--out", str(out), "--plot", str(png), "--quiet"])
     assert code == 0
     back = read_h5(out)
-    assert back.attrs["scene"] == "terzaghi" and back.attrs["stabilization"] == "adaptive"
+    # the default, auto, runs this elastic column on its inf-sup-stable layout unstabilized, and says why
+    assert back.attrs["scene"] == "terzaghi" and back.attrs["stabilization"] == "none"
+    assert back.attrs["stabilization_choice"].startswith("none: no plastic law")
     assert png.stat().st_size > 10_000  # a real figure, not an empty file
     assert "probe z=1" in capsys.readouterr().out
+
+
+def test_a_tau0_the_run_would_not_use_is_refused(capsys):
+    # auto runs the elastic column unstabilized: α = τ0 h/(ρ Vc) is not in its step, so --tau0 would change
+    # nothing; on main it was silently ignored
+    assert cli.main(["run", "terzaghi", "--t-end", "0.001", "--tau0", "0.3", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "--tau0" in err and "'none' adds no α" in err and "auto chose it" in err
 
 
 def test_unknown_scene_is_an_error_listing_the_valid_ones(capsys):

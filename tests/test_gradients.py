@@ -26,9 +26,10 @@ FIELDS = ("k", "tau0", "E")
 STAB = "adaptive"  # τ0 scales its α (auto would run this elastic column unstabilized: dL/dτ0 = 0)
 X0 = jnp.ones(len(FIELDS))  # the loss is a function of multipliers of the base values: FD steps are relative
 # Relative FD steps (coarse, fine) per field, from a scan over 1e-3 … 3e-5 of FD − exact: E's truncation error
-# is large (the wave phase after 10³ steps depends on E: 1.8e-4 at 1e-3, falling as h²: 1.8e-6 at 1e-4);
-# dL/dτ0 is only ~1 % of L, so round-off in L shows sooner as the step shrinks (1.5e-6 at 1e-4).
-FD_STEPS = {"k": (1e-3, 3e-4), "tau0": (1e-3, 3e-4), "E": (3e-4, 1e-4)}
+# is large (the wave phase after 10³ steps depends on E; the probes reading the points, the default: 3.8e-4 at
+# 1e-3, falling as h²: 3.5e-5 at 3e-4, 3.9e-6 at 1e-4, 9.7e-7 at 5e-5; read as the field it was half that);
+# dL/dτ0 is only ~1 % of L, so round-off in L shows sooner as the step shrinks (1e-7 at 3e-5).
+FD_STEPS = {"k": (1e-3, 3e-4), "tau0": (1e-3, 3e-4), "E": (1e-4, 5e-5)}
 
 
 def _reference():
@@ -74,9 +75,9 @@ def test_reverse_mode_matches_central_differences(jvp, plain_grad):
         coarse, fine = (
             (float(jvp(X0 + h * e, e)[0]) - float(jvp(X0 - h * e, e)[0])) / (2 * h) for h in FD_STEPS[name]
         )
-        # the FD has converged: its two steps agree well inside the bar below (measured ≤ 1.4e-5)
+        # the FD has converged: its two steps agree well inside the bar below (measured ≤ 7.6e-6)
         assert abs(coarse - fine) < 3e-5 * abs(fine), (name, coarse, fine)
-        # the bar; measured 6e-7 (k), 1.2e-6 (τ0), 1.8e-6 (E)
+        # the bar; measured 7.5e-7 (k), 3.5e-7 (τ0), 9.7e-7 (E)
         assert abs(float(plain_grad[i]) - fine) < 1e-4 * abs(fine), (name, float(plain_grad[i]), fine)
 
 

@@ -1,4 +1,5 @@
-"""Profiles and plots read the pw field (Σ N_a pw_a where it is drawn), not the nodal LME coefficients."""
+"""Profiles and plots read the pw field where it is drawn (from the material points, the default, or Σ N_a pw_a), not
+the nodal LME coefficients."""
 
 import numpy as np
 import pytest
@@ -15,7 +16,7 @@ def test_the_profile_is_the_field_linear_fields_exactly_and_the_checkerboard_ave
     depth = np.linspace(0.0, 2.0, 17)
     # LME reproduces linear fields exactly (first-order consistency): the field is the line, to round-off
     linear = {"nodes_pw_coefficients": 3.0 + 7.0 * (top - scene.nodes[:, 1])}
-    got_depth, pw = field_profile(scene, params, linear, depth)
+    got_depth, pw = field_profile(scene, params, linear, depth, read="field")
     np.testing.assert_allclose(pw, 3.0 + 7.0 * got_depth, rtol=0, atol=1e-9 * 17.0)
     # a two-node checkerboard of ±1 Pa in the coefficients (the equal-order mode) is halved in the field at
     # the nodes' depths and vanishes between them: measured 0.504 and < 3e-5 (LME γ = 1.8 spreads each N_a
@@ -24,7 +25,7 @@ def test_the_profile_is_the_field_linear_fields_exactly_and_the_checkerboard_ave
     checker = {"nodes_pw_coefficients": np.where(rows % 2 == 0, 1.0, -1.0)}
     _, coeff = depth_profile(scene, checker, "nodes_pw_coefficients")
     inner = (depth > 0.3) & (depth < 1.7)  # away from the boundaries, where LME is one-sided
-    _, field = field_profile(scene, params, checker, depth)
+    _, field = field_profile(scene, params, checker, depth, read="field")
     at_nodes = np.isclose(np.mod(depth, 0.25), 0.0) | np.isclose(np.mod(depth, 0.25), 0.25)
     assert np.abs(coeff).min() == 1.0 and np.abs(field[inner & at_nodes]).max() < 0.55
     assert np.abs(field[inner & ~at_nodes]).max() < 1e-3
@@ -55,8 +56,11 @@ def test_the_profile_read_from_the_points_is_exact_for_quadratic_fields_and_with
 
 
 def test_the_field_profile_reads_what_the_probes_record():
+    import dataclasses
+
     params = otmjax.Params()
     scene = scenes.column(params, height=2.0, spacing=0.25, name="t", probe_depths=(0.25, 0.5, 1.0))
+    scene = dataclasses.replace(scene, probe_reading="field")  # the default reads the points (next tests)
     dt = 0.8 * otmjax.critical_time_step(scene, params)
     res = otmjax.simulate(scene, params, t_end=40 * dt, dt=dt)
     _, pw = field_profile(scene, params, res.snapshots[-1], [0.25, 0.5, 1.0])

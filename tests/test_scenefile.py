@@ -113,6 +113,8 @@ BAD = [  # (edit of GOOD, the table and key the message must name, what it says)
     (("drained = true", "drained = true\ntraction = { x = 1.0 }"),
      r"\[boundaries.top\] plate: a plate and a traction on one boundary", "a rigid plate and a traction"),
     (("fixed = \"xy\"", "traction = { z = 1.0 }"), r"\[boundaries.base\] traction: .* give", "a 2-D traction along z"),
+    (("t_end = 0.1", "t_end = 0.1\nprobe_reading = \"nodes\""), r"\[run\] probe_reading: .*'nodes'.*\['field', 'points'\]",
+     "an unknown probe reading"),
 ]
 
 
@@ -138,6 +140,9 @@ def test_the_good_file_builds_its_regions_plate_and_probes(tmp_path):
     labels = np.asarray(scene.point_region)
     # the clay is the top half: its points lie above 0.5 m, the sand's below
     assert scene.points[labels == 0, 1].min() > 0.5 > scene.points[labels == 1, 1].max()
+    assert scene.probe_reading == "points"  # the default; [run] probe_reading chooses the field instead
+    path.write_text(_edit(GOOD, "t_end = 0.1", "t_end = 0.1\nprobe_reading = \"field\""))
+    assert scenefile.load(path)[0].probe_reading == "field"
 
 
 @pytest.mark.slow  # 80 s: the gmsh mesh's 1,870 points over 5,500 steps, and the box

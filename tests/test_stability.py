@@ -43,8 +43,8 @@ def test_stable_pairing_is_stable_inside_its_window():
 
 
 @pytest.mark.parametrize("stabilization", [pytest.param(s, marks=pytest.mark.slow)
-                                           for s in ("projection", "auto", "auto-drained")]
-                         + ["adaptive"])  # the default's claim stays in the default suite (~50 s)
+                                           for s in ("projection", "adaptive")]
+                         + ["auto", "auto-drained"])  # the default's claims stay in the default suite
 def test_leapfrog_is_stable_at_cfl_0_8(stabilization):
     # E.4 item 4: the staggered ordering is stable without stabilization (auto on this elastic column: none),
     # and ours keep it stable (the adaptive one is linearized fully on, W = 1: its weight only scales that

@@ -112,9 +112,11 @@ def test_linear_projection_dissipates_and_leaves_quadratic_pw_and_boundary_layer
     assert residual[0] < 0.2 * residual[1], residual
 
 
-# slow: ~50 s each on 2 cores (a dense Jacobian); the default suite keeps the default strategy's check
-@pytest.mark.slow
-@pytest.mark.parametrize(("k", "tau0"), [(1e-12, 0.5), (1e-12, 1.0), (1e-5, 0.5), (1e-5, 1.0)])
+# ~50 s each on 2 cores (a dense Jacobian): the default suite keeps the window's edge undrained, the local
+# projection being what the default (auto) runs where a law is plastic or the layout fails the inf-sup test
+@pytest.mark.parametrize(("k", "tau0"), [pytest.param(1e-12, 0.5, marks=pytest.mark.slow), (1e-12, 1.0),
+                                         pytest.param(1e-5, 0.5, marks=pytest.mark.slow),
+                                         pytest.param(1e-5, 1.0, marks=pytest.mark.slow)])
 def test_local_is_stable_at_cfl_0_8(k, tau0):
     # leapfrog + local, linearized with W = 1 at dt = 0.8 h/Vc: stable for τ0 ≤ 1 (the projection's window
     # there ends at 0.5: ρ = 1.38 at τ0 = 1, measured with this harness)
