@@ -4,8 +4,9 @@
     python -m benchmarks.precision --scenes terzaghi    # some of them
 
 Each run is a fresh process (float32 needs jax_enable_x64 off from the start), the default solver
-(leapfrog, adaptive). The error is max over probes and recorded times of |pw32 − pw64|, divided by the
-load where the load is a pressure and by max |pw64| over the probes in every case; the speed ratio is
+(leapfrog, stabilization auto, probes read from the points). The error is max over probes and recorded times
+of |pw32 − pw64| (the float32 history read at the float64 record times where the two chose different steps:
+``same_record_times``), divided by the load where the load is a pressure and by max |pw64| over the probes in every case; the speed ratio is
 float32 wall time / float64 wall time (set-up and compile included, as a user sees it). Writes
 benchmarks/results/precision.json and prints a markdown table.
 """
@@ -49,10 +50,18 @@ def compare(name: str, folder: Path) -> dict:
     a, b = runs["float64"], runs["float32"]
     probes = [k for k in a.files if k.startswith("pw_")]
     n = min(len(a["times"]), len(b["times"]))
-    diff = max(float(np.max(np.abs(a[k][:n] - b[k][:n]))) for k in probes)
+    # the same record times, or the records are not comparable row by row (a float32 run that chose another dt
+    # was compared at misaligned times here: 33 % on the oedometer); then the float32 history at the float64
+    # times, read linearly, over the time both ran
+    same = len(a["times"]) == len(b["times"]) and np.allclose(a["times"], b["times"], rtol=1e-6, atol=0)
+    if same:
+        diff = max(float(np.max(np.abs(a[k][:n] - b[k][:n]))) for k in probes)
+    else:
+        keep = a["times"] <= b["times"][-1]
+        diff = max(float(np.max(np.abs(a[k][keep] - np.interp(a["times"][keep], b["times"], b[k])))) for k in probes)
     scale = max(float(np.max(np.abs(a[k]))) for k in probes)
     load = float(a["pressure_load"])
-    return {"scene": name, "n_steps": int(a["n_steps"]), "max_abs_diff_pa": diff,
+    return {"scene": name, "n_steps": int(a["n_steps"]), "n_steps32": int(b["n_steps"]), "same_record_times": bool(same), "max_abs_diff_pa": diff,
             "over_load": diff / abs(load) if np.isfinite(load) else None, "over_max_pw64": diff / scale,
             "final_t64": float(a["final_t"]), "final_t32": float(b["final_t"]),
             "wall64_s": float(a["wall"]), "wall32_s": float(b["wall"]),
@@ -74,7 +83,8 @@ def main(argv=None):
             r = compare(name, Path(tmp))
             rows.append(r)
             over_load = "—" if r["over_load"] is None else f"{r['over_load']:.2e}"
-            print(f"| {name} | {r['n_steps']:,} | {over_load} | {r['over_max_pw64']:.2e} | "
+            steps = f"{r['n_steps']:,}" if r["n_steps32"] == r["n_steps"] else f"{r['n_steps']:,} / {r['n_steps32']:,}"
+            print(f"| {name} | {steps} | {over_load} | {r['over_max_pw64']:.2e} | "
                   f"{r['final_t64']:.6g} / {r['final_t32']:.6g} | {r['wall64_s']:.1f} / {r['wall32_s']:.1f} | "
                   f"{r['speed_ratio_32_over_64']:.2f} |", flush=True)
     write_results("precision", {"machine": {"x64": None}, "rows": rows})  # x64: each run sets its own (RUN)
