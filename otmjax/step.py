@@ -104,7 +104,7 @@ def build_model(scene: Scene, params: Params, stabilization: Stabilization) -> M
     probe_N, probe_nbr = field_weights(scene, params, grid, [p for _, p in scene.probes])
     check_reading(scene.probe_reading)
     probe_W = probe_points = None
-    if scene.probe_reading == "points":
+    if scene.probe_reading == "points" and scene.probes:  # no probes: nothing to read, the same program as "field"
         probe_W, probe_points = (jnp.asarray(a) for a in point_field_weights(scene, [p for _, p in scene.probes]))
     node_region = _node_regions(scene) if stabilization.local else None  # only the local strategy reads it
     return Model(scene, stabilization, grid, radius, probe_N, probe_nbr, probe_W=probe_W, probe_points=probe_points,
