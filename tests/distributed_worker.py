@@ -24,7 +24,8 @@ def main(argv):
     from otmjax.distributed import multistart
 
     scene, params = scenes.get("terzaghi", height=1.0, spacing=0.25, probe_depths=(0.5, 1.0))
-    batch = batch_params(params, k=[1e-6, 3e-6, 1e-5], tau0=[0.2, 0.5])  # 6 members: 3 on each process
+    # 6 members, 3 on each process; E rather than τ0, which the default (auto: none on this column) does not use
+    batch = batch_params(params, k=[1e-6, 3e-6, 1e-5], E=[float(params.E), 2 * float(params.E)])
     res = sweep(scene, batch, t_end=0.02)
     # a multi-start fit of k from data of the run at k = 3e-6: one start on each process
     true = simulate(scene, params.replace(k=3e-6), t_end=0.02)

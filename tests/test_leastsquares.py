@@ -87,15 +87,16 @@ def test_levenberg_marquardt_recovers_k_from_ten_times_off_in_ten_steps(column):
     assert result.confidence.standard_errors["k"] < 1e-6 * float(true.k)
 
 
-def _diffusion_column():
-    """The calibration column at k = 1e-2 m/s, where the diffusion bound sets dt (0.72 ms at the truth,
-    0.095 ms at 10× the truth; the CFL bound is 1.26 ms), and its pw at the three probes."""
+def _diffusion_column(k=1e-2):
+    """The calibration column at ``k`` [m/s] (default 1e-2, where the diffusion bound sets dt: 0.98 ms at the
+    truth unstabilized, the default here, 0.72 ms with ``adaptive``'s α-Laplacian; 0.095 ms at 10× the truth;
+    the CFL bound is 1.26 ms), and its pw at the three probes."""
     from test_calibrate import SCENE, T_END, TRUE
 
     from otmjax.sweep import time_step, traced_run
 
     jax.config.update("jax_enable_x64", True)
-    true = TRUE.replace(k=1e-2)
+    true = TRUE.replace(k=k)
     dt = time_step(SCENE, [true], {})
     res = jax.jit(lambda k: traced_run(SCENE, true.replace(k=k), t_end=T_END, dt=dt))(true.k)
     return SCENE, true, {name: (np.asarray(res.times), np.asarray(rec["pw"])) for name, rec in res.probes.items()}
@@ -130,19 +131,21 @@ def test_levenberg_marquardt_runs_each_iterate_at_its_own_time_step():
 
 @pytest.mark.slow  # 35 s: two compilations
 def test_a_trial_point_asking_for_more_steps_than_compiled_is_taken_again_with_them():
-    """From 10× below the truth without an upper bound: the program holds the start's 156 steps (CFL-bound
-    dt, 0.96 ms), the truth needs 209 (0.72 ms). The trial point that asks for more is taken again, from
-    the same solver state, in a program compiled for it (before: every run at the start's dt, 25 % above
-    the truth's bound). No accepted run is above its own bound, and k is found as from above."""
+    """From 10× below the truth (k = 3e-2 m/s) without an upper bound: the program holds the start's 149
+    steps (CFL-bound dt), the truth needs 459 (its diffusion bound; at k = 1e-2 unstabilized, the default, it
+    needs 153, which the start's program holds: only adaptive's α-Laplacian made it 209). The trial point
+    that asks for more is taken again, from the same solver state, in a program compiled for it (before:
+    every run at the start's dt, above the truth's bound). No accepted run is above its own bound, and k is
+    found as from above."""
     from otmjax.calibrate import _steps_needed
 
-    scene, true, data = _diffusion_column()
-    fit = calibrate(scene, true.replace(k=1e-3), data, fit=("k",), steps=10, method="levenberg-marquardt")
+    scene, true, data = _diffusion_column(k=3e-2)
+    fit = calibrate(scene, true.replace(k=3e-3), data, fit=("k",), steps=10, method="levenberg-marquardt")
     assert fit.info["compilations"] >= 2
     needed = _steps_needed(scene, true, {"t_end": fit.info["t_end"]}, 0.8)
     for k, dt in zip(fit.param_history["k"], fit.info["dt_history"]):
         assert round(fit.info["t_end"] / dt) >= needed(true.replace(k=float(k)))
-    assert float(fit.params.k) == pytest.approx(1e-2, rel=0.01) and fit.report is None  # measured -0.012 %
+    assert float(fit.params.k) == pytest.approx(3e-2, rel=0.01) and fit.report is None  # the issue's bar, 1 %
 
 
 @pytest.mark.slow  # 58 s cold (16 s warm): two programs (forward, reverse) and the differences' run

@@ -238,7 +238,9 @@ def test_a_sweep_over_a_layers_k_equals_separate_runs():
         one = otmjax.simulate(scene, params.replace(**{"k@clay": k}), t_end=0.05, dt=2e-4)
         # vmapped vs one run: the same program batched, equal to round-off
         np.testing.assert_allclose(res.probes["z=1"]["pw"][i], one.probes["z=1"]["pw"], rtol=1e-10, atol=1e-9)
-    assert abs(float(res.probes["z=1"]["pw"][0, -1] - res.probes["z=1"]["pw"][1, -1])) > 1.0  # k matters
+    # k matters: the members differ far beyond the round-off above (measured 0.018 Pa unstabilized, the default;
+    # with adaptive it was > 1 Pa, most of it through the global weight W, which k's damping of the waves moves)
+    assert abs(float(res.probes["z=1"]["pw"][0, -1] - res.probes["z=1"]["pw"][1, -1])) > 1e-3
 
 
 def test_a_layered_run_resumes_from_its_state_file_and_a_changed_layer_value_is_named(tmp_path):

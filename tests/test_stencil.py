@@ -89,7 +89,7 @@ def test_one_compilation_chunk_runner_matches_the_scan():
     # max|pw| after 271 steps, whatever the chunk length; 1e-8 leaves room, 1e-6 would be a real change.
     scene, params = scenes.get("consolidation", height=4.0, spacing=((3.0, 0.5), (1.0, 0.25)))
     res = otmjax.simulate(scene, params, t_end=0.01, chunk=37, snapshot_times=())
-    model = build_model(scene, params, get_stabilization("adaptive"))
+    model = build_model(scene, params, get_stabilization(res.info["stabilization"]))  # the default's (auto: none)
     s0 = initial_state(model, params)
     state, rec = jax.jit(lambda s: _run_chunk(get_integrator("leapfrog"), model, params, s, res.info["dt"],
                                               res.info["n_steps"]))(s0)
