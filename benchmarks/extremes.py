@@ -1,5 +1,5 @@
 """Stability at the edges of parameter space, on a small consolidation column (2 m × 1 m, 0.25 m spacing,
-Table 1 parameters unless stated, leapfrog + the default adaptive stabilization, float64).
+Table 1 parameters unless stated, leapfrog + the adaptive stabilization, the default when measured, pinned here, float64).
 
     python -m benchmarks.extremes            # every case (~6 min on 2 cores); writes benchmarks/results/
     python -m benchmarks.extremes k dt       # only some groups (k, Kw, nu, dt, compaction, sealed); writes /tmp/

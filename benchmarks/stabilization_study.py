@@ -27,6 +27,8 @@
   whether the field converges; the strip's vertical reaction at h and h/2 (mean over the 0.25 s before t).
 - **cut_h4** (session 18, ~30 min): auto (``plastic``) on the cut at h/2 and h/4 (24 and 48 cells): roughness at
   each, the h/2 field against h/4's, the strip's reaction: whether the refinement converges.
+- **cut_hardening** (session 20, ~15 min): the same at h, h/2 and h/4 to 5 s with hardening H = 0.5 MPa (above
+  the Rudnicki-Rice bound of the non-associated cone): whether the cut converges once its band has a width.
 - **infsup** (session 18): the layouts' numerical inf-sup test (``otmjax.infsup``): min λ of the whole layout
   (dense; box and triangle-mesh footings at h = 1, 0.5, 0.25 m, the columns, the vertical cut with 2 × 2 and
   1 point per cell at 12 and 24 cells), the patches' median / min λ, and what ``auto`` chooses.
@@ -338,20 +340,21 @@ def _sample(ref_x, ref_v, x, k=4):
     return (w * ref_v[near]).sum(1) / w.sum(1)
 
 
-def _cut_run(cells, stabilization, t_end):
+def _cut_run(cells, stabilization, t_end, **overrides):
     """One run of the cut at ``cells`` cells (Δt = 1 ms × 12 / cells): (snapshots, the strip's vertical reaction
-    [kN/m] averaged over the 0.25 s before each of CUT_TIMES (it rings with the soil's waves), wall seconds,
-    the strategy that ran, points)."""
+    [kN/m] averaged over the 0.25 s before each of CUT_TIMES up to ``t_end`` (it rings with the soil's waves),
+    wall seconds, the strategy that ran, points). ``overrides``: Params fields (``hardening``)."""
     import otmjax
     from otmjax.scenes.vertical_cut import cut as cut_scene
 
-    scene, params = cut_scene(cells=cells, snapshot_times=CUT_TIMES, t_end=t_end)
+    times = tuple(t for t in CUT_TIMES if t <= t_end)
+    scene, params = cut_scene(cells=cells, snapshot_times=times, t_end=t_end, **overrides)
     clock = stopwatch()
     dt = 1e-3 * 12 / cells
     res = otmjax.simulate(scene, params, t_end=t_end, dt=dt, stabilization=stabilization, chunk=500,
-                          saveat=otmjax.SaveAt(times=CUT_TIMES, every=round(0.01 / dt), fn=otmjax.reaction_force))
-    times, force = np.asarray(res.times), np.asarray(res.saved)[:, 1]
-    reaction = {t: float(force[(times > t - 0.25 - 1e-9) & (times <= t + 1e-9)].mean()) / 1e3 for t in CUT_TIMES}
+                          saveat=otmjax.SaveAt(times=times, every=round(0.01 / dt), fn=otmjax.reaction_force))
+    at, force = np.asarray(res.times), np.asarray(res.saved)[:, 1]
+    reaction = {t: float(force[(at > t - 0.25 - 1e-9) & (at <= t + 1e-9)].mean()) / 1e3 for t in times}
     return res.snapshots, reaction, clock(), res.info["stabilization"], len(scene.points)
 
 
@@ -441,7 +444,7 @@ def _modes_figure(shapes):
 
 
 PARTS = ("column", "combos", "column_probes", "footing", "footing_readings", "column75", "terzaghi", "wave", "cut", "modes",
-         "cut_h4", "infsup")
+         "cut_h4", "infsup", "cut_hardening")
 
 
 def cut_h4(t_end=10.0):
@@ -455,6 +458,32 @@ def cut_h4(t_end=10.0):
         out[f"t={t:g}"] = {"roughness_h2_kpa": rough, "roughness_h4_kpa": rough_fine, "h2_vs_h4_rms_kpa": rms,
                            "h2_vs_h4_max_kpa": big, "max_pw_h4_kpa": peak_fine}
         print(t, out[f"t={t:g}"], flush=True)
+    return out
+
+
+# Hardening for the regularized cut: above the Rudnicki-Rice estimate of the localization bound of
+# non-associated Drucker-Prager, h_crit ≈ G (1 + ν) / (9 (1 − ν)) (β − μ)² in τ̄ = √J2 against γ̄ᵖ (its stress
+# state term dropped): the plane-strain cone (φ = 20°, ψ = 0) has μ = 3 α_F / √2 = 0.34, β = 0, so h_crit ≈
+# 0.023 G ≈ 90 kPa; with dτ̄ = β_c H / 2 dγ̄ᵖ (β_c = 1.30) that is H ≈ 0.14 MPa in c = c0 + H εᵖ. At H = 0 the band
+# has no width of its own (it takes the spacing); 0.5 MPa is ~3.5× the estimate.
+CUT_HARDENING = 0.5e6
+
+
+def cut_hardening(t_end=5.0, hardening=CUT_HARDENING):
+    """auto on the cut with hardening H at h, h/2, h/4 (12, 24, 48 cells) to ``t_end``: whether the field and
+    the reaction converge once the continuum problem keeps its ellipticity (H = 0 does not: cut_h4)."""
+    out, runs = {"hardening_pa": hardening, "t_end": t_end}, {}
+    for cells in (12, 24, 48):
+        runs[cells] = _cut_run(cells, "auto", t_end, hardening=hardening)
+        _, reaction, wall, ran, points = runs[cells]
+        out[cells] = {"wall_s": wall, "ran": ran, "reaction_kn_per_m": reaction, "points": points}
+        print(cells, out[cells], flush=True)
+    for coarse, fine in ((12, 24), (24, 48)):
+        for t, (rough, rough_fine, rms, big, peak, peak_fine) in _cut_compare(runs[coarse][0], runs[fine][0]).items():
+            out[f"{coarse}_vs_{fine}_t={t:g}"] = {"roughness_kpa": rough, "roughness_fine_kpa": rough_fine,
+                                                 "rms_kpa": rms, "max_kpa": big, "max_pw_kpa": peak,
+                                                 "max_pw_fine_kpa": peak_fine}
+            print(coarse, fine, t, out[f"{coarse}_vs_{fine}_t={t:g}"], flush=True)
     return out
 
 
