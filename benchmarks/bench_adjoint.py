@@ -4,8 +4,8 @@ forward run.
 Run ``python -m benchmarks.bench_adjoint``; writes benchmarks/results/adjoint.json and adjoint.png.
 
 Column: 2 m × 0.5 m at 0.25 m spacing (27 nodes, 16 material points, K = the scene's neighbour capacity),
-the D.1 set with Kw = 1e7 Pa, dt ≈ 1.0e-3 s (0.8 × CFL), LME re-mapped every step, leapfrog + the default
-stabilization. Loss: Σ_t Σ_probes pw(t)² at three probes; gradient with respect to (k, τ0), eagerly through
+the D.1 set with Kw = 1e7 Pa, dt ≈ 1.0e-3 s (0.8 × CFL), LME re-mapped every step, leapfrog + the adaptive
+stabilization (the default when measured; pinned). Loss: Σ_t Σ_probes pw(t)² at three probes; gradient with respect to (k, τ0), eagerly through
 ``simulate``'s host loop of jitted chunks (2000 steps per chunk for the forward run and plain reverse mode,
 √n for ``Checkpointed()``). Each (mode, steps) runs in a fresh subprocess; its peak memory is the process's
 peak resident set (VmHWM), and the baseline is the resident set after imports and scene set-up. "first"
@@ -54,11 +54,11 @@ def _problem(n_steps: int, spacing: float = 0.25):
     params = terzaghi_params().replace(Kw=1e7)
     scene = scenes.column(params, height=2.0, width=0.5, spacing=spacing, probe_depths=(0.5, 1.0, 2.0),
                           load_history=Ramp(0.05), name="adjoint-column", remap_every=1)  # as measured
-    dt = time_step(scene, [params], {})
+    dt = time_step(scene, [params], {"stabilization": "adaptive"})
 
     def loss(x, adjoint):
         res = otmjax.simulate(scene, params.replace(k=x[0], tau0=x[1]), t_end=n_steps * dt, dt=dt,
-                              adjoint=adjoint, snapshot_times=())
+                              adjoint=adjoint, snapshot_times=(), stabilization="adaptive")  # as measured
         return sum(jnp.sum(rec["pw"] ** 2) for rec in res.probes.values())
 
     return scene, dt, loss, jnp.array([float(params.k), float(params.tau0)])

@@ -42,9 +42,9 @@ def setup():
     params = terzaghi_params().replace(Kw=1e7)
     scene = scenes.column(params, height=2.0, width=0.5, spacing=0.25, probe_depths=(0.5, 1.0, 2.0),
                           load_history=Ramp(0.05), name="sweep-column", remap_every=1)  # as measured
-    batch = batch_params(params, k=KS, tau0=TAUS)
-    dt = time_step(scene, [params.replace(k=KS.max(), tau0=TAUS.max())], {})
-    return scene, params, batch, {"t_end": N_STEPS * dt, "dt": dt}
+    batch = batch_params(params, k=KS, tau0=TAUS)  # τ0 moves only a stabilized run: kwargs name adaptive
+    dt = time_step(scene, [params.replace(k=KS.max(), tau0=TAUS.max())], {"stabilization": "adaptive"})
+    return scene, params, batch, {"t_end": N_STEPS * dt, "dt": dt, "stabilization": "adaptive"}
 
 
 def run_sweep() -> dict:

@@ -35,11 +35,12 @@ def main(steps: int = 30):
     scene = scenes.column(true, height=2.0, width=0.5, spacing=0.25, probe_depths=(0.5, 1.0, 2.0),
                           load_history=Ramp(0.05), name="calibration-column")
     t_end = 0.15
-    dt_true = time_step(scene, [true], {})
-    res = jax.jit(lambda k: traced_run(scene, true.replace(k=k), t_end=t_end, dt=dt_true))(true.k)
+    stab = {"stabilization": "adaptive"}  # as measured (the default then; its α-Laplacian moves the diffusion bound)
+    dt_true = time_step(scene, [true], stab)
+    res = jax.jit(lambda k: traced_run(scene, true.replace(k=k), t_end=t_end, dt=dt_true, **stab))(true.k)
     data = {name: (np.asarray(res.times), np.asarray(rec["pw"])) for name, rec in res.probes.items()}
     start = true.replace(k=1e-1)
-    dt_start = time_step(scene, [start], {})
+    dt_start = time_step(scene, [start], stab)
     rows = []
     bounds = {"k": (1e-3, 1e-1)}
     cases = (("per-iterate dt, forward-mode gradient", None, "forward", "adam", start, bounds),
@@ -55,7 +56,7 @@ def main(steps: int = 30):
         load = load_average()[0]
         clock = time.perf_counter()
         fit = calibrate(scene, x0, data, fit=("k",), steps=steps if method == "adam" else 10, bounds=box,
-                        sim_kwargs=sim_kwargs, gradient=gradient, method=method)
+                        sim_kwargs={**stab, **(sim_kwargs or {})}, gradient=gradient, method=method)
         wall = time.perf_counter() - clock
         dts = np.asarray(fit.info["dt_history"]) if len(fit.info.get("dt_history", ())) else np.full(
             len(fit.loss_history), dt_start)

@@ -1,6 +1,6 @@
 """float32 against float64 on every built-in scene: the largest probe pw difference and the speed ratio.
 
-    python -m benchmarks.precision                      # all five scenes, each to its own t_end
+    python -m benchmarks.precision                      # every built-in scene, each to its own t_end
     python -m benchmarks.precision --scenes terzaghi    # some of them
 
 Each run is a fresh process (float32 needs jax_enable_x64 off from the start), the default solver

@@ -3,7 +3,7 @@
     python -m benchmarks.scaling [--sizes 100,1000,6400,25600,102400] [--dtype float64|float32]
 
 A square block (Table 1 soil, Ehlers–Eipper, drained top, pressure load) on a uniform grid with one point
-per cell; the leapfrog step with the default (adaptive) stabilization. Per size: µs per point-step with the LME
+per cell; the leapfrog step with the adaptive stabilization (the default when measured; pinned). Per size: µs per point-step with the LME
 re-mapped every step (neighbour search every 10 steps), with re-map but a search every step, and without
 re-mapping; and the parts (LME, neighbour search, stress, assembly = forces + pressure rate) timed alone.
 Median of 5 runs after a warm-up; compile time reported apart. JSON + PNG in benchmarks/results/.

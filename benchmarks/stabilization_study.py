@@ -27,15 +27,16 @@
   whether the field converges; the strip's vertical reaction at h and h/2 (mean over the 0.25 s before t).
 - **cut_h4** (session 18, ~30 min): auto (``plastic``) on the cut at h/2 and h/4 (24 and 48 cells): roughness at
   each, the h/2 field against h/4's, the strip's reaction: whether the refinement converges.
-- **cut_hardening** (session 20, ~15 min): the same at h, h/2 and h/4 to 5 s with hardening H = 0.5 MPa (above
-  the Rudnicki-Rice bound of the non-associated cone): whether the cut converges once its band has a width.
+- **cut_hardening** (session 20, ~28 min): the same at h, h/2 and h/4 to 5 s with hardening H = 0.5 MPa (above
+  the Rudnicki-Rice bound of the non-associated cone): whether the cut converges once its band has a width
+  (the reaction does at 5 s; the peak pw at the strip's edge, a corner singularity, does not).
 - **infsup** (session 18): the layouts' numerical inf-sup test (``otmjax.infsup``): min λ of the whole layout
   (dense; box and triangle-mesh footings at h = 1, 0.5, 0.25 m, the columns, the vertical cut with 2 × 2 and
   1 point per cell at 12 and 24 cells), the patches' median / min λ, and what ``auto`` chooses.
 - **modes**: the least damped eigenmodes of the linearized step (``stability.modes``) of a permeable
   column (k = 0.05 m/s, Kw = 1e9 Pa) at h and h/2: the slow-decaying skeleton modes' frequency ∝ 1/h.
 
-    python -m benchmarks.stabilization_study   # ~70 min on 2 cores (cut_h4 ~25, combos ~10) -> results/stabilization_study.json
+    python -m benchmarks.stabilization_study   # ~100 min on 2 cores (cut_h4 ~25, cut_hardening ~28, combos ~10) -> results/stabilization_study.json
     python -m benchmarks.stabilization_study --only cut   # one part -> results/stabilization_study_cut.json
 """
 

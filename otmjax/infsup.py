@@ -55,8 +55,8 @@ class Operators:
         from .stabilization import NONE
         from .step import build_model, rest_state
 
-        params = Params()  # the LME locality γ at its default: the layout's shape functions
         with jax.enable_x64(True):  # float64 for the test even in a float32 session (class docstring)
+            params = Params()  # the LME locality γ at its default: the layout's shape functions
             model = build_model(scene, params, NONE)
             s0 = rest_state(model, params, np.float64)
             mask = np.asarray(s0.mask)

@@ -160,11 +160,16 @@ _ADDED_SCENE_FIELDS = ("regions", "point_region", "region_materials", "plates", 
                        "motions", "supports", "probe_reading")
 
 
+# the value a field had in the files written before it existed, where it differs from today's default
+_IMPLIED = {"probe_reading": "field"}  # the default until session 20: an older file read its probes so
+
+
 def _at_default(fld, value) -> bool:
-    """An added field left at its default (None, empty, or the declared default): not hashed."""
+    """An added field at the value the files written before it implied (None, empty, the declared default
+    or ``_IMPLIED``'s): not hashed, so those files still match; any other value is."""
     if value is None or isinstance(value, np.ndarray):
         return value is None
-    return not value or value == fld.default
+    return not value or value == _IMPLIED.get(fld.name, fld.default)
 
 
 def _probe(entry):

@@ -20,7 +20,7 @@ Each strategy changes two coefficients of the discrete mass balance, with α = �
   lumped (wide) gradient averages out, see only the compact term and are damped. Using the whole ü
   instead (the DME) would leave div div σ' - ρ div ü behind, which is zero only when undrained.
   Measured (REFERENCE E.4 item 7 set-up): early oscillation cut 6.5× at τ0 = 0.5, CFL 0.8.
-- ``adaptive`` (ours; the default until session 20, now ``auto``'s): the projection with α scaled by one global weight
+- ``adaptive`` (ours; the default until session 20, when ``auto`` replaced it): the projection with α scaled by one global weight
   W = tanh(K / (q0 U_w)) ∈ [0, 1), K = ½ Σ M v² the kinetic energy and U_w = ½ Σ S pw² the energy stored
   in the compressed pore water (``dynamic_weight``). W ≈ 1 while the response is wave-dominated (K ~ U_w:
   the undrained regime whose spurious pressure modes the stabilization exists to damp) and W → 0 as it

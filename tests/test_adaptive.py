@@ -36,7 +36,7 @@ def test_full_during_waves():
     # (measured 1.0). Its fading in consolidation (W < 0.1 at 7.5 s) is checked by the slow 7.5 s run
     # in test_column.py.
     scene, params = scenes.get("consolidation", height=4.0, spacing=GRADED)
-    s = otmjax.simulate(scene, params, t_end=0.05).final
+    s = otmjax.simulate(scene, params, t_end=0.05, stabilization="adaptive").final  # its own run, not the default's
     assert float(dynamic_weight(s.mass, s.v, s.storage, s.pw, ADAPTIVE.sensor_q0)) > 0.9
 
 

@@ -1,4 +1,4 @@
-"""The paper's consolidation column and the Terzaghi column: claims of the default scheme.
+"""The paper's consolidation column and the Terzaghi column: claims of the default scheme and of the stabilizations.
 
 The default-suite tests are short (≤ 0.05 s simulated on a 4 m graded column); the full runs to 7.5 s
 and T_v = 0.3 are marked slow (``pytest -m slow``) and their figures are in benchmarks/column_study.py.
@@ -19,14 +19,14 @@ def _oscillation(stabilization, t=0.05, reading="field", **kw):
     scene, params = scenes.get("consolidation", height=4.0, spacing=GRADED, **kw)
     scene = dataclasses.replace(scene, probe_reading=reading)
     res = otmjax.simulate(scene, params, t_end=t, stabilization=stabilization)
-    return scenes.profile_metrics(scene, params, res.snapshots[-1])
+    return scenes.profile_metrics(scene, params, res.snapshots[-1], read=reading)
 
 
-# the always-on projection slow (~20 s on 2 cores): the default's claim stays in the default suite
+# the always-on projection slow (~20 s on 2 cores): adaptive's claim (the default until session 20) stays in the default suite
 @pytest.mark.parametrize("stabilization", ["adaptive", pytest.param("projection", marks=pytest.mark.slow)])
 def test_stabilization_cuts_early_oscillation_five_times(stabilization):
     # REFERENCE E.4 item 7: the unstabilized 2-D column alternates high/low near the drained top at early
-    # times (measure ~10 at 0.05 s); the issue's bar for our default is a cut of at least 5x.
+    # times (measure ~10 at 0.05 s); the issue's bar for the stabilized default of then (adaptive) is a cut of at least 5x.
     none = _oscillation("none")
     ours = _oscillation(stabilization)
     assert none["oscillation"] > 5.0  # the pathology is there to be cured
@@ -49,7 +49,7 @@ def test_the_probes_read_the_refined_field_without_stabilization():
     # the paper's column at 0.05 s unstabilized, probes every 0.25 m (the node depths of the top metre, where
     # the equal-order mode sits between the points), against the same run at h/4: read from the points
     # (probe_reading="points"), max error 0.041 Pa (adaptive: 0.040) at a load of 0.67 Pa; read as the field
-    # (Σ N_a pw_a, the default) 0.31.
+    # (Σ N_a pw_a, the default until session 20) 0.31.
     # Bound 0.1 Pa (15 % of the load): 2.4x room, 3x below the coefficients' reading
     depths = tuple(float(z) for z in np.arange(0.25, 9.76, 0.25))
     read = {}
@@ -79,8 +79,9 @@ def test_paper_scheme_fails_unstabilized_and_completes_stabilized():
 @pytest.mark.slow
 def test_consolidation_at_7_5_s():
     # Issue bars at 7.5 s: max pw within 3 % of the 100 Pa load, min >= -2 Pa, within 3 Pa of the Terzaghi
-    # ramp solution below 2 m depth (goal: below 1 m). Measured with the defaults (adaptive): 1.0289,
-    # 0 Pa, 1.15 Pa, 1.15 Pa; the always-on projection gives 1.062 (it fails the first bar).
+    # ramp solution below 2 m depth (goal: below 1 m). Read as the field (profile_metrics' default). The default
+    # (auto) runs this column unstabilized: 1.006 and 0.59 Pa below 1 m (README, "Also measured for auto");
+    # adaptive, the default until session 20: 1.0289, 0 Pa, 1.15 Pa, 1.15 Pa; the always-on projection 1.062.
     scene, params = scenes.get("consolidation")
     res = otmjax.simulate(scene, params)
     m = scenes.profile_metrics(scene, params, res.snapshots[-1])
@@ -88,7 +89,8 @@ def test_consolidation_at_7_5_s():
     assert m["min_pw"] >= -2.0
     assert m["err_below_2m"] <= 3.0
     assert m["err_below_1m"] <= 3.0
-    # and the adaptive weight has faded: quasi-static consolidation, K/U_w ≪ q0 (measured W = 0.006)
+    # and the state is quasi-static consolidation, K/U_w ≪ q0: the adaptive weight would have faded
+    # (measured W = 0.006 on adaptive's own run)
     from otmjax.stabilization import ADAPTIVE, dynamic_weight
 
     s = res.final

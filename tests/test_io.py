@@ -176,3 +176,22 @@ def test_a_checkpoint_refuses_another_scene_params_or_dtype_and_restores_dt(tmp_
         ckpt.check(other, params, None)
     with pytest.raises(ValueError, match="dtype: float64 in the file, float32 now"):
         ckpt.check(scene, params, np.float32)
+
+
+def test_state_files_from_before_the_points_reading_keep_their_fingerprint(monkeypatch):
+    # Files written before session 20 read their probes as the field, and their fingerprints left
+    # probe_reading out: a scene reading the field must still hash without it (so they resume), and one
+    # reading the points (today's default) must not match them (its records would switch reading mid-run)
+    import dataclasses
+
+    from otmjax import scene as scene_module
+    from otmjax import scenes
+
+    scene, _ = scenes.get("terzaghi", height=1.0, spacing=0.25)
+    field = dataclasses.replace(scene, probe_reading="field")
+    now = scene_module.fingerprint(field), scene_module.fingerprint(scene)
+    plain = scene_module._at_default
+    monkeypatch.setattr(scene_module, "_at_default",
+                        lambda fld, value: fld.name == "probe_reading" or plain(fld, value))
+    older = scene_module.fingerprint(field)  # as the files were hashed: no probe_reading at all
+    assert now[0] == older and now[1] != older

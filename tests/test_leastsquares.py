@@ -107,7 +107,8 @@ def test_levenberg_marquardt_runs_each_iterate_at_its_own_time_step():
     """From 10× the true k (its bound 7.5× below the truth's): the start runs at its own bound, the iterates
     at theirs (the same program, compiled once), so the fit costs what each iterate needs, not the start's
     1,600 steps every time (before: every run at the start's dt, 47.6 s for the fit against 11.2 s now,
-    and -0.18 % off instead of -0.03 %: the data were made at the truth's dt)."""
+    and -0.18 % off instead of -0.03 %: the data were made at the truth's dt). Figures measured with
+    adaptive, the default until session 20; unstabilized the bounds differ (not re-measured)."""
     from otmjax.calibrate import _steps_needed
     from otmjax.sweep import time_step
 
@@ -125,7 +126,7 @@ def test_levenberg_marquardt_runs_each_iterate_at_its_own_time_step():
     for k, dt in zip(fit.param_history["k"], dts):  # no accepted run above its own bound
         assert round(fit.info["t_end"] / dt) >= needed(true.replace(k=float(k)))
     assert np.all(np.diff(fit.loss_history) < 0)  # accepted = lowered the loss
-    # the issue's bar: 1 % from 10× off in ≤ 10 iterations (measured: -0.025 % after 8)
+    # the issue's bar: 1 % from 10× off in ≤ 10 iterations (measured with adaptive: -0.025 % after 8)
     assert float(fit.params.k) == pytest.approx(1e-2, rel=0.01) and fit.info["steps_run"] <= 10
 
 

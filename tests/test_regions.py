@@ -111,7 +111,9 @@ def test_a_two_layer_column_follows_the_layered_consolidation_reference():
     for row, flat, t in zip(ref, uniform, times):
         i = int(np.argmin(np.abs(np.asarray(res.times) - t)))
         got = np.array([res.probes[f"z={z:g}"]["pw"][i] for z in DEPTHS])
-        # the bar: within 2 % of the load (measured: 0.37 % at 1 s, 0.31 % at 2 s, 0.43 % at 3 s;
+        # the bar: within 2 % of the load (measured with the probes reading the points, the default since
+        # session 20: 1.10 % at 1 s and 1.27 % at 2 s one node below the drained top, ≤ 0.43 % elsewhere; read
+        # as the field 0.37 % / 0.31 % / 0.43 % at 1 / 2 / 3 s;
         # with the paper's strong-form fluid-inertia term 2.7 % at 3 s and growing, see step.pressure_rate)
         np.testing.assert_allclose(got, row, atol=0.02 * load, err_msg=f"t = {t}")
         assert np.abs(got - flat).max() > 0.2 * load  # the layering matters: 10x the tolerance off uniform

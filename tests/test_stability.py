@@ -19,8 +19,8 @@ def rho(integrator, stabilization, cfl):
     return spectral_radius(SCENE, PARAMS, integrator=integrator, stabilization=stabilization, cfl=cfl)
 
 
-# slow: ~60 s each on 2 cores (a dense Jacobian's eigenvalues); the leapfrog's none and adaptive stay in the
-# default suite, and test_column checks the paper scheme's failure by simulation
+# slow: ~60 s each on 2 cores (a dense Jacobian's eigenvalues); auto's choices (none, and local at τ0 = 1 in
+# test_stabilization) stay in the default suite, and test_column checks the paper scheme's failure by simulation
 @pytest.mark.slow
 @pytest.mark.parametrize("cfl", [0.2, 0.8])
 def test_paper_predictor_corrector_unstabilized_grows(cfl):

@@ -112,11 +112,11 @@ def test_linear_projection_dissipates_and_leaves_quadratic_pw_and_boundary_layer
     assert residual[0] < 0.2 * residual[1], residual
 
 
-# ~50 s each on 2 cores (a dense Jacobian): the default suite keeps the window's edge undrained, the local
-# projection being what the default (auto) runs where a law is plastic or the layout fails the inf-sup test
-@pytest.mark.parametrize(("k", "tau0"), [pytest.param(1e-12, 0.5, marks=pytest.mark.slow), (1e-12, 1.0),
-                                         pytest.param(1e-5, 0.5, marks=pytest.mark.slow),
-                                         pytest.param(1e-5, 1.0, marks=pytest.mark.slow)])
+# slow: ~50-75 s each on 2 cores (a dense Jacobian); the local projection is what the default (auto) runs
+# where a law is plastic or the layout fails the inf-sup test; the default suite checks auto's none
+# (test_stability) and keeps under its time budget
+@pytest.mark.slow
+@pytest.mark.parametrize(("k", "tau0"), [(1e-12, 0.5), (1e-12, 1.0), (1e-5, 0.5), (1e-5, 1.0)])
 def test_local_is_stable_at_cfl_0_8(k, tau0):
     # leapfrog + local, linearized with W = 1 at dt = 0.8 h/Vc: stable for τ0 ≤ 1 (the projection's window
     # there ends at 0.5: ρ = 1.38 at τ0 = 1, measured with this harness)
@@ -159,7 +159,7 @@ def test_region_weights_are_the_adaptive_weight_of_each_region(built):
     np.testing.assert_allclose(region_weights(model, s, v, pw, 0.01), dynamic_weight(s.mass, v, s.storage, pw, 0.01))
 
 
-@pytest.mark.slow  # ~44 s on 2 cores; local and plastic are opt-in (the default is adaptive)
+@pytest.mark.slow  # ~44 s on 2 cores; local is what the default (auto) runs where a law is plastic or the layout fails
 def test_gradient_through_a_run_with_the_local_strategy_matches_central_differences():
     # the per-region W, the support averages and the flux are smooth in τ0: d/dτ0 of Σ pw² at two probes over
     # a 0.05 s run (the column's waves: W ≈ 1) against central differences (h = 1e-4: measured 1.0e-8 apart;
@@ -223,7 +223,7 @@ def test_the_layout_verdict_does_not_depend_on_the_runs_precision():
         with jax.enable_x64(x64):
             verdicts.append(infsup.region_inf_sup(scene))
     (median32, min32), (median64, min64) = verdicts[0][0], verdicts[1][0]
-    # one float64 computation from scene arrays that float32 rounding may have touched: measured 2e-9 apart
+    # the same float64 computation: measured equal (0.0); 1e-6 leaves room for a scene built in float32
     assert median32 == pytest.approx(median64, rel=1e-6) and min32 == pytest.approx(min64, rel=1e-6)
     assert median64 > infsup.THRESHOLD  # the box-like column passes: auto runs it unstabilized in both
 
@@ -328,7 +328,7 @@ def test_in_a_scene_with_a_plastic_layer_only_that_layer_is_stabilized():
     assert flux[far_clay].max() < 1e-3 * full[far_clay].max()
 
 
-@pytest.mark.slow  # ~27 s on 2 cores; auto is opt-in: the default suite checks its choice (above)
+@pytest.mark.slow  # ~27 s on 2 cores; auto is the default: the default suite checks its choice (above)
 @pytest.mark.parametrize("cells", [12])
 def test_auto_stabilizes_the_vertical_cut_whose_field_is_rough_without(cells):
     # The cut (Drucker-Prager, psi = 0, undrained) is the scene that needs a stabilization: unstabilized,

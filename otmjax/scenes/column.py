@@ -208,10 +208,11 @@ def _split(params: Params, overrides: dict):
     return params.replace(**changes) if changes else params, opts
 
 
-def profile_metrics(scene: Scene, params: Params, snapshot, *, field: bool = True) -> dict:
+def profile_metrics(scene: Scene, params: Params, snapshot, *, field: bool = True, read: str = "field") -> dict:
     """Accuracy measures of a column's pw-along-depth profile at one snapshot, at the depths of the nodes
-    on the centre line: of the pw field there (default; what probes read) or, ``field=False``, of the
-    nodal LME coefficients (which LME does not interpolate: they carry modes the field does not show).
+    on the centre line: of the pw field there (default; read as ``read`` says: "field", Σ N_a pw_a, what
+    the README's column tables measured, or "points", what probes read by default) or, ``field=False``, of
+    the nodal LME coefficients (which LME does not interpolate: they carry modes the field does not show).
 
     ``max_over_load``, ``min_pw`` [Pa], ``oscillation`` (excess total variation / load,
     ``analytic.oscillation_measure``), the largest error against Terzaghi below 1 m and 2 m depth [Pa]
@@ -221,7 +222,7 @@ def profile_metrics(scene: Scene, params: Params, snapshot, *, field: bool = Tru
 
     depth, pw = depth_profile(scene, snapshot, coefficients_key(snapshot))
     if field:
-        depth, pw = field_profile(scene, params, snapshot, depth)
+        depth, pw = field_profile(scene, params, snapshot, depth, read=read)
     t = snapshot["t"]
     load = float(params.load) * float(scene.load_history(t))
     ref = terzaghi_reference(scene, params, depth, t)
