@@ -130,9 +130,9 @@ def _main(argv=None) -> int:
         _outputs(args)
         start = load_checkpoint(args.resume) if args.resume else None
         stab = "none" if args.unstabilized else (args.stabilization or stabilization.DEFAULT)
-        if args.tau0 is not None:  # a τ0 the run would not use is refused, not silently ignored
-            stabilization.refuse_unused_tau0(["tau0"], scene, {"stabilization": stab, "integrator": args.integrator},
-                                             "the command line's --tau0")
+        # a τ0 the run would not use (--tau0, --set tau0=..., --set tau0@layer=...) is refused, not ignored
+        stabilization.refuse_unused_tau0(list(overrides), scene, {"stabilization": stab, "integrator": args.integrator},
+                                         "the command line (--tau0 or --set)")
         if args.record_every is None:
             t_end = scene.t_end if args.t_end is None else args.t_end
             record_every = _record_every(scene, params, args, t_end - (0.0 if start is None else start.state.t))

@@ -23,9 +23,10 @@ def test_run_writes_h5_and_plot(tmp_path, capsys):
 def test_a_tau0_the_run_would_not_use_is_refused(capsys):
     # auto runs the elastic column unstabilized: α = τ0 h/(ρ Vc) is not in its step, so --tau0 would change
     # nothing; on main it was silently ignored
-    assert cli.main(["run", "terzaghi", "--t-end", "0.001", "--tau0", "0.3", "--quiet"]) == 2
-    err = capsys.readouterr().err
-    assert "--tau0" in err and "'none' adds no α" in err and "auto chose it" in err
+    for given in (["--tau0", "0.3"], ["--set", "tau0=0.3"]):
+        assert cli.main(["run", "terzaghi", "--t-end", "0.001", *given, "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert "--tau0 or --set" in err and "'none' adds no α" in err and "auto chose it" in err
 
 
 def test_unknown_scene_is_an_error_listing_the_valid_ones(capsys):
