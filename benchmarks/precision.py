@@ -49,13 +49,12 @@ def compare(name: str, folder: Path) -> dict:
         runs[dtype] = np.load(out)
     a, b = runs["float64"], runs["float32"]
     probes = [k for k in a.files if k.startswith("pw_")]
-    n = min(len(a["times"]), len(b["times"]))
     # the same record times, or the records are not comparable row by row (a float32 run that chose another dt
     # was compared at misaligned times here: 33 % on the oedometer); then the float32 history at the float64
     # times, read linearly, over the time both ran
     same = len(a["times"]) == len(b["times"]) and np.allclose(a["times"], b["times"], rtol=1e-6, atol=0)
     if same:
-        diff = max(float(np.max(np.abs(a[k][:n] - b[k][:n]))) for k in probes)
+        diff = max(float(np.max(np.abs(a[k] - b[k]))) for k in probes)
     else:
         keep = a["times"] <= b["times"][-1]
         diff = max(float(np.max(np.abs(a[k][keep] - np.interp(a["times"][keep], b["times"], b[k])))) for k in probes)

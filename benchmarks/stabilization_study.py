@@ -448,13 +448,21 @@ PARTS = ("column", "combos", "column_probes", "footing", "footing_readings", "co
          "cut_h4", "infsup", "cut_hardening")
 
 
-def cut_h4(t_end=10.0):
-    out, runs = {}, {}
-    for cells in (24, 48):
-        runs[cells] = _cut_run(cells, "auto", t_end)
+def _cut_refinements(cells_list, t_end, out, **overrides):
+    """auto on the cut at each of ``cells_list`` (``_cut_run``): the runs by cells, each run's wall time, strategy,
+    reactions and point count added to ``out`` under its cells."""
+    runs = {}
+    for cells in cells_list:
+        runs[cells] = _cut_run(cells, "auto", t_end, **overrides)
         _, reaction, wall, ran, points = runs[cells]
         out[cells] = {"wall_s": wall, "ran": ran, "reaction_kn_per_m": reaction, "points": points}
         print(cells, out[cells], flush=True)
+    return runs
+
+
+def cut_h4(t_end=10.0):
+    out = {}
+    runs = _cut_refinements((24, 48), t_end, out)
     for t, (rough, rough_fine, rms, big, _, peak_fine) in _cut_compare(runs[24][0], runs[48][0]).items():
         out[f"t={t:g}"] = {"roughness_h2_kpa": rough, "roughness_h4_kpa": rough_fine, "h2_vs_h4_rms_kpa": rms,
                            "h2_vs_h4_max_kpa": big, "max_pw_h4_kpa": peak_fine}
@@ -473,12 +481,8 @@ CUT_HARDENING = 0.5e6
 def cut_hardening(t_end=5.0, hardening=CUT_HARDENING):
     """auto on the cut with hardening H at h, h/2, h/4 (12, 24, 48 cells) to ``t_end``: whether the field and
     the reaction converge once the continuum problem keeps its ellipticity (H = 0 does not: cut_h4)."""
-    out, runs = {"hardening_pa": hardening, "t_end": t_end}, {}
-    for cells in (12, 24, 48):
-        runs[cells] = _cut_run(cells, "auto", t_end, hardening=hardening)
-        _, reaction, wall, ran, points = runs[cells]
-        out[cells] = {"wall_s": wall, "ran": ran, "reaction_kn_per_m": reaction, "points": points}
-        print(cells, out[cells], flush=True)
+    out = {"hardening_pa": hardening, "t_end": t_end}
+    runs = _cut_refinements((12, 24, 48), t_end, out, hardening=hardening)
     for coarse, fine in ((12, 24), (24, 48)):
         for t, (rough, rough_fine, rms, big, peak, peak_fine) in _cut_compare(runs[coarse][0], runs[fine][0]).items():
             out[f"{coarse}_vs_{fine}_t={t:g}"] = {"roughness_kpa": rough, "roughness_fine_kpa": rough_fine,
