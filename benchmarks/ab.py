@@ -41,7 +41,7 @@ def chunk_runner(pkg, scene, params, steps):
     revision has it, else its private chunk runner (revisions before the stencil)."""
     init, step = pkg.make_step(scene, params, integrator="leapfrog", stabilization="adaptive")
     if hasattr(step, "run"):
-        return jax.jit(lambda s: step.run(s, 1e-5, steps)), init()
+        return (lambda s: step.run(s, 1e-5, steps)), init()  # step.run is the top-level program users run
     chunk = importlib.import_module(pkg.__name__ + ".adjoint")._jit_chunk
     integ = pkg.integrators.get("leapfrog")
     return jax.jit(lambda s: chunk(integ, step.model, params, s, 1e-5, steps)), init()

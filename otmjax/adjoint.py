@@ -18,6 +18,7 @@ import jax.numpy as jnp
 
 from . import checks as _checks
 from . import conditions as _conditions
+from . import kernels as _kernels
 from . import plates as _plates
 from . import stabilization as _stabilization
 from .saveat import SaveAt
@@ -109,7 +110,7 @@ def _run_chunk(integrator, model, params, state, dt, n, save=None, meter=None, r
     return _checked(model, params, (s, rec))
 
 
-_jit_chunk = eqx.filter_jit(_run_chunk)
+_jit_chunk = _kernels.jit(_run_chunk)
 
 
 def _checkpointed_chunk(integrator, model, params, state, dt, n, save=None, meter=None):
@@ -136,7 +137,7 @@ def _checkpointed_blocks(integrator, model, params, state, dt, n, block, save=No
     return s, rec
 
 
-_jit_checkpointed_blocks = eqx.filter_jit(_checkpointed_blocks)
+_jit_checkpointed_blocks = _kernels.jit(_checkpointed_blocks)
 
 
 def _run_chunk_dynamic(integrator, model, params, state, dt, n, capacity: int, save=None):
@@ -157,7 +158,7 @@ def _run_chunk_dynamic(integrator, model, params, state, dt, n, capacity: int, s
     return _checked(model, params, jax.lax.fori_loop(0, n, body, (state, buf)))
 
 
-_jit_dynamic_chunk = eqx.filter_jit(_run_chunk_dynamic)
+_jit_dynamic_chunk = _kernels.jit(_run_chunk_dynamic)
 
 
 def _advance(integrator, model, params, state, dt, n, capacity, save=None):
@@ -281,7 +282,7 @@ def _bounded_run(integrator, model, params, state, dt_cap, n, block, dt_factor, 
     return s, jax.tree_util.tree_map(lambda r: r.reshape((capacity * block,) + r.shape[2:]), rec)
 
 
-_jit_bounded_run = eqx.filter_jit(_bounded_run)
+_jit_bounded_run = _kernels.jit(_bounded_run)
 
 
 class Bounded(AbstractAdjoint):

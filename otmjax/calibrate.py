@@ -8,6 +8,7 @@ are optimized in log space, the others in units of their starting value, so one 
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable, Mapping
@@ -18,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from . import leastsquares
+from . import kernels, leastsquares
 from . import stabilization as _stabilization
 from .adjoint import Bounded, bounded_steps
 from .checks import check_name
@@ -258,7 +259,7 @@ def calibrate(
         else:
             value_and_grad = jax.value_and_grad(objective, has_aux=True)
 
-        @jax.jit
+        @functools.partial(jax.jit, compiler_options=kernels.compiler_options())
         def iterate(theta, opt_state):
             (value, (predicted, status, failed_step, n)), grad = value_and_grad(theta)
             updates, opt_state = optimizer.update(grad, opt_state, theta)

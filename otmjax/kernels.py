@@ -8,11 +8,57 @@ Arrays: ``N (P, K)``, ``dN (P, K, d)`` (exactly zero in padded slots), ``nbr (P,
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+
+# XLA CPU (JAX 0.10) hands reduces over a few components, and the elementwise chains around them, to YNNPACK
+# fusions, which at our shapes ran at 9-60 ns an element (the 400-point column's reverse step: a 400×27×4
+# multiply-reduce 383 µs, a 10-term chain of (400, 27) products 643 µs). Without them (A/B in one process,
+# best of 5): that column's checkpointed reverse run 14.2 -> 12.3 µs per point-step, the 6,400-point step
+# 2.02 -> 1.79 re-mapped and 0.246 -> 0.225 not, the 16-point column unchanged; results bit-identical.
+CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
+
+
+def compiler_options():
+    """The options our top-level programs compile with on this process's default backend (None off CPU)."""
+    return dict(CPU_OPTIONS) if jax.default_backend() == "cpu" else None
+
+
+def jit(fn, **jitkwargs):
+    """``eqx.filter_jit(fn)`` compiled with ``compiler_options()`` where it is a top-level program (called
+    eagerly, under an eager ``jax.grad`` or ``jax.vmap``). Traced inside another program (a user's
+    ``jax.jit``, a scan, ``jax.checkpoint``) JAX refuses options on the nested jit: there it is traced plainly,
+    and the enclosing program's options apply. The backend is read at the first call, not at import (a
+    ``jax.distributed`` process initializes it later)."""
+    plain = eqx.filter_jit(fn, **jitkwargs)
+    tuned = {}
+
+    @functools.wraps(fn)
+    def call(*args, **kwargs):
+        options = compiler_options()
+        if options is None:
+            return plain(*args, **kwargs)
+        if "fn" not in tuned:
+            tuned["fn"] = eqx.filter_jit(fn, compiler_options=options, **jitkwargs)
+        try:
+            return tuned["fn"](*args, **kwargs)
+        except ValueError as error:  # raised as the nested call is staged, before it adds anything to the trace
+            if "can only be passed to top-level" not in str(error):
+                raise
+        return plain(*args, **kwargs)
+
+    def lower(*args, **kwargs):
+        """The top-level program (``.compile().compiled.as_text()``: what XLA made of it)."""
+        options = compiler_options()
+        return (plain if options is None else eqx.filter_jit(fn, compiler_options=options, **jitkwargs)).lower(
+            *args, **kwargs)
+
+    call.lower = lower
+    return call
 
 
 def contract_last(a, b):

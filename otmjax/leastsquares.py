@@ -31,6 +31,8 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from . import kernels
+
 METHODS = {"levenberg-marquardt": optx.LevenbergMarquardt, "gauss-newton": optx.GaussNewton}
 
 
@@ -228,12 +230,12 @@ def programs(scene, params, coords, names, t_data, sigma, kwargs, method, rtol, 
     fn = streamed_jacobian(residuals) if jac == "fwd" else residuals
     solver, options, tags = METHODS[method](rtol=rtol, atol=atol), {"jac": "bwd"}, frozenset()
 
-    @eqx.filter_jit
+    @kernels.jit
     def init(theta0, observed):
         f_struct, aux_struct = jax.eval_shape(fn, theta0, observed)
         return solver.init(fn, theta0, observed, options, f_struct, aux_struct, tags)
 
-    @eqx.filter_jit
+    @kernels.jit
     def step(theta, state, observed):
         """One solver step (one evaluation at ``state.y_eval``): (accepted θ, state, done, result)."""
         theta, state, _ = solver.step(fn, theta, observed, options, state, tags)

@@ -16,6 +16,7 @@ size and mass-matrix adaptation (Stan's windows) as pure JAX functions, jittable
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Mapping
@@ -144,7 +145,7 @@ def sample_posterior(scene, params, data: Mapping, *, fit=("k",), noise: Mapping
         import blackjax
     except ImportError:
         raise ImportError("sample_posterior needs blackjax: pip install 'otmjax[bayes]' (or pip install blackjax)") from None
-    from . import leastsquares
+    from . import kernels, leastsquares
     from .calibrate import _check_data, _check_fit, _Coordinates, interpolate_history, run_setup, series
     from .stabilization import refuse_unused_tau0
     from .sweep import traced_run
@@ -186,7 +187,7 @@ def sample_posterior(scene, params, data: Mapping, *, fit=("k",), noise: Mapping
                 lp = lp + _log_prior_value(*prior[name], x) + (theta[j] if coords.log[j] else 0.0)  # dx/dθ
         return jnp.where(res.final.status == 0, lp, -jnp.inf)
 
-    @jax.jit
+    @functools.partial(jax.jit, compiler_options=kernels.compiler_options())
     def run(key, u0):
         k_warm, k_draw = jax.random.split(key)
         adapt = blackjax.window_adaptation(blackjax.nuts, log_posterior)

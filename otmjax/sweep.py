@@ -21,6 +21,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxtyping import Array, Float
 
+from . import kernels
 from . import stabilization as _stabilization
 from .params import Params, field_names
 from .regions import split_name
@@ -181,7 +182,7 @@ def _run_batched(fn, leaves: dict, size: int, devices):
         leaves = {k: jnp.concatenate([v, jnp.repeat(v[-1:], pad)]) for k, v in leaves.items()}
         leaves = jax.device_put(leaves, NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch")))
     start = time.perf_counter()
-    compiled = jax.jit(jax.vmap(fn)).lower(leaves).compile()
+    compiled = jax.jit(jax.vmap(fn), compiler_options=kernels.compiler_options()).lower(leaves).compile()
     middle = time.perf_counter()
     out = jax.block_until_ready(compiled(leaves))
     if jax.process_count() > 1:  # jax.distributed: each process ran its devices' shard; every one gets all
