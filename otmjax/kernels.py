@@ -30,10 +30,12 @@ def compiler_options():
 
 def jit(fn, **jitkwargs):
     """``eqx.filter_jit(fn)`` compiled with ``compiler_options()`` where it is a top-level program (called
-    eagerly, under an eager ``jax.grad`` or ``jax.vmap``). Traced inside another program (a user's
-    ``jax.jit``, a scan, ``jax.checkpoint``) JAX refuses options on the nested jit: there it is traced plainly,
-    and the enclosing program's options apply. The backend is read at the first call, not at import (a
-    ``jax.distributed`` process initializes it later)."""
+    eagerly or under an eager ``jax.vmap``). Staged into another program (a user's ``jax.jit``, a scan,
+    ``jax.checkpoint``, and an eager ``jax.grad``, whose linearization stages the call) JAX refuses options
+    on the nested jit: there it is traced plainly and the enclosing program's options apply (``calibrate``'s
+    and ``sample_posterior``'s compiled iterations pass ``compiler_options()``; for a gradient of your own,
+    ``jax.jit(jax.grad(f), compiler_options=otmjax.kernels.compiler_options())``). The backend is read at the
+    first call, not at import (a ``jax.distributed`` process initializes it later)."""
     plain = eqx.filter_jit(fn, **jitkwargs)
     tuned = {}
 
