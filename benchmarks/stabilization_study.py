@@ -30,6 +30,9 @@
 - **cut_hardening** (session 20, ~28 min): the same at h, h/2 and h/4 to 5 s with hardening H = 0.5 MPa (above
   the Rudnicki-Rice bound of the non-associated cone): whether the cut converges once its band has a width
   (the reaction does at 5 s; the peak pw at the strip's edge, a corner singularity, does not).
+- **cut_far** (session 21, ~45 min): both laws (H = 0 and 0.5 MPa) at h, h/2, h/4 to 5 s, the field's rms
+  difference from the next refinement also away from the strip's two top corners (beyond 2 h), where pw is
+  singular; the points' pw kept in results/stabilization_study_cut_far.npz.
 - **infsup** (session 18): the layouts' numerical inf-sup test (``otmjax.infsup``): min λ of the whole layout
   (dense; box and triangle-mesh footings at h = 1, 0.5, 0.25 m, the columns, the vertical cut with 2 × 2 and
   1 point per cell at 12 and 24 cells), the patches' median / min λ, and what ``auto`` chooses.
@@ -42,16 +45,21 @@
 
 from __future__ import annotations
 
+import inspect
 from pathlib import Path
 
 import numpy as np
 
 from benchmarks.harness import parser, stopwatch, write_results
+from otmjax.scenes.vertical_cut import vertical_cut
 from otmjax.stabilization import field_roughness
 
 COLUMN_STRATEGIES = ("none", "adaptive", "local", "local-linear", "projection", "stable-pairing")
 CUT_STRATEGIES = ("none", "auto", "adaptive")  # auto: "plastic" there (the local form, one region)
 CUT_TIMES = (1.0, 2.0, 5.0, 10.0)
+# the cut's square, strip width and ramp time, as vertical_cut builds them
+CUT_SIZE, CUT_STRIP, CUT_RAMP = (inspect.signature(vertical_cut).parameters[name].default
+                                 for name in ("size", "strip", "ramp"))
 
 
 def _column_field(level, t_end, times):
@@ -359,9 +367,12 @@ def _cut_run(cells, stabilization, t_end, **overrides):
     return res.snapshots, reaction, clock(), res.info["stabilization"], len(scene.points)
 
 
-def _cut_compare(coarse_snaps, fine_snaps):
+def _cut_compare(coarse_snaps, fine_snaps, h=None):
     """{t: (coarse roughness, fine roughness, rms and max of coarse − fine at the coarse points, coarse and fine
-    max pw)} [kPa], the fine field read at each coarse point from its 4 nearest."""
+    max pw, rms of coarse − fine at the coarse points farther than 2 ``h`` from both of the strip's top corners
+    (None without ``h``))} [kPa], the fine field read at each coarse point from its 4 nearest."""
+    from otmjax.scenes.vertical_cut import cut_params
+
     out = {}
     for coarse, fine in zip(coarse_snaps, fine_snaps):
         if coarse["t"] == 0.0:
@@ -369,9 +380,15 @@ def _cut_compare(coarse_snaps, fine_snaps):
         x, pw = np.asarray(coarse["points_x"]), np.asarray(coarse["points_pw"])
         fx, fpw = np.asarray(fine["points_x"]), np.asarray(fine["points_pw"])
         e = pw - _sample(fx, fpw, x)
+        far = None
+        if h is not None:  # the corners where the rigid strip meets the cut face and the free top, moved down with it
+            top = CUT_SIZE - float(cut_params().load) * coarse["t"] / CUT_RAMP
+            corners = np.array([[0.0, top], [CUT_STRIP, top]])
+            away = (((x[:, None] - corners[None]) ** 2).sum(-1) > (2 * h) ** 2).all(axis=1)
+            far = float(np.sqrt(np.mean(e[away] ** 2)) / 1e3)
         out[coarse["t"]] = (field_roughness(x, pw) / 1e3, field_roughness(fx, fpw) / 1e3,
                             float(np.sqrt(np.mean(e**2)) / 1e3), float(np.abs(e).max() / 1e3),
-                            float(pw.max() / 1e3), float(fpw.max() / 1e3))
+                            float(pw.max() / 1e3), float(fpw.max() / 1e3), far)
     return out
 
 
@@ -381,7 +398,7 @@ def cut(t_end=10.0):
         runs = {cells: _cut_run(cells, name, t_end) for cells in (12, 24)}
         row = {"strategy": name, "ran": runs[24][3], "wall_s": {c: r[2] for c, r in runs.items()},
                "reaction_kn_per_m": {c: r[1] for c, r in runs.items()}}
-        for t, (rough, rough_fine, rms, big, peak, _) in _cut_compare(runs[12][0], runs[24][0]).items():
+        for t, (rough, rough_fine, rms, big, peak, *_) in _cut_compare(runs[12][0], runs[24][0]).items():
             row[f"t={t:g}"] = {"roughness_kpa": rough, "roughness_h2_kpa": rough_fine, "max_pw_kpa": peak,
                                "vs_h2_rms_kpa": rms, "vs_h2_max_kpa": big}
         rows.append(row)
@@ -445,7 +462,7 @@ def _modes_figure(shapes):
 
 
 PARTS = ("column", "combos", "column_probes", "footing", "footing_readings", "column75", "terzaghi", "wave", "cut", "modes",
-         "cut_h4", "infsup", "cut_hardening")
+         "cut_h4", "infsup", "cut_hardening", "cut_far")
 
 
 def _cut_refinements(cells_list, t_end, out, **overrides):
@@ -463,7 +480,7 @@ def _cut_refinements(cells_list, t_end, out, **overrides):
 def cut_h4(t_end=10.0):
     out = {}
     runs = _cut_refinements((24, 48), t_end, out)
-    for t, (rough, rough_fine, rms, big, _, peak_fine) in _cut_compare(runs[24][0], runs[48][0]).items():
+    for t, (rough, rough_fine, rms, big, _, peak_fine, _) in _cut_compare(runs[24][0], runs[48][0]).items():
         out[f"t={t:g}"] = {"roughness_h2_kpa": rough, "roughness_h4_kpa": rough_fine, "h2_vs_h4_rms_kpa": rms,
                            "h2_vs_h4_max_kpa": big, "max_pw_h4_kpa": peak_fine}
         print(t, out[f"t={t:g}"], flush=True)
@@ -484,11 +501,37 @@ def cut_hardening(t_end=5.0, hardening=CUT_HARDENING):
     out = {"hardening_pa": hardening, "t_end": t_end}
     runs = _cut_refinements((12, 24, 48), t_end, out, hardening=hardening)
     for coarse, fine in ((12, 24), (24, 48)):
-        for t, (rough, rough_fine, rms, big, peak, peak_fine) in _cut_compare(runs[coarse][0], runs[fine][0]).items():
+        for t, (rough, rough_fine, rms, big, peak, peak_fine, _) in _cut_compare(runs[coarse][0], runs[fine][0]).items():
             out[f"{coarse}_vs_{fine}_t={t:g}"] = {"roughness_kpa": rough, "roughness_fine_kpa": rough_fine,
                                                  "rms_kpa": rms, "max_kpa": big, "max_pw_kpa": peak,
                                                  "max_pw_fine_kpa": peak_fine}
             print(coarse, fine, t, out[f"{coarse}_vs_{fine}_t={t:g}"], flush=True)
+    return out
+
+
+def cut_far(t_end=5.0):
+    """Both laws (H = 0, the scene; H = CUT_HARDENING) at h, h/2, h/4 to ``t_end``: the reaction and the field's
+    rms difference from the next refinement over all points and away from the strip's two top corners (beyond
+    2 h of the coarser run's spacing), where pw is singular; each run's points and pw at each snapshot kept in
+    results/stabilization_study_cut_far.npz for measures still to come."""
+    out, arrays = {"t_end": t_end}, {}
+    for hardening in (0.0, CUT_HARDENING):
+        law = out[f"H={hardening:g}"] = {}
+        runs = _cut_refinements((12, 24, 48), t_end, law, hardening=hardening)
+        for cells, run in runs.items():
+            for snap in run[0]:
+                arrays[f"H{hardening:g}_c{cells}_t{snap['t']:g}_x"] = np.asarray(snap["points_x"])
+                arrays[f"H{hardening:g}_c{cells}_t{snap['t']:g}_pw"] = np.asarray(snap["points_pw"])
+        for coarse, fine in ((12, 24), (24, 48)):
+            h = CUT_SIZE / coarse
+            for t, (rough, rough_fine, rms, big, peak, peak_fine, far) in _cut_compare(
+                    runs[coarse][0], runs[fine][0], h).items():
+                law[f"{coarse}_vs_{fine}_t={t:g}"] = {"rms_kpa": rms, "rms_beyond_2h_of_corners_kpa": far,
+                                                      "max_kpa": big, "roughness_kpa": rough,
+                                                      "roughness_fine_kpa": rough_fine, "max_pw_kpa": peak,
+                                                      "max_pw_fine_kpa": peak_fine}
+                print(hardening, coarse, fine, t, law[f"{coarse}_vs_{fine}_t={t:g}"], flush=True)
+    np.savez_compressed(Path(__file__).parent / "results" / "stabilization_study_cut_far.npz", **arrays)
     return out
 
 
