@@ -87,7 +87,7 @@ def _run_chunk(integrator, model, params, state, dt, n, save=None, meter=None, r
         return s, record(model, params, s, save, lambda: state.step + n)
 
     if remat_steps:
-        body = jax.checkpoint(body, prevent_cse=False)
+        body = jax.checkpoint(body, prevent_cse=False, policy=_kernels.STEP_REMAT_POLICY)
     every = 0 if meter is None else meter.every or max(1, getattr(meter, "n_steps", n) // 100)
     if not every or every >= n:
         out = _checked(model, params, jax.lax.scan(body, state, None, length=n))
@@ -267,7 +267,8 @@ def _bounded_run(integrator, model, params, state, dt_cap, n, block, dt_factor, 
             rec = record(model, p, new, save)
             return new, (s0.t + (k + 1).astype(s0.t.dtype) * dt, *rec[1:])  # the step's clock, as _clock's
 
-        return _checked(model, p, jax.lax.scan(jax.checkpoint(body, prevent_cse=False), s0, jnp.arange(block)))
+        step = jax.checkpoint(body, prevent_cse=False, policy=_kernels.STEP_REMAT_POLICY)
+        return _checked(model, p, jax.lax.scan(step, s0, jnp.arange(block)))
 
     def run(s, i):
         return jax.checkpoint(chunk)(params, s)

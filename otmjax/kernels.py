@@ -14,6 +14,7 @@ from typing import Any
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jax.ad_checkpoint import checkpoint_name
 
 # XLA CPU (JAX 0.10) hands reduces over a few components, and the elementwise chains around them, to YNNPACK
 # fusions, which at our shapes ran at 9-60 ns an element (the 400-point column's reverse step: a 400×27×4
@@ -21,6 +22,20 @@ import jax.numpy as jnp
 # best of 5): that column's checkpointed reverse run 14.2 -> 12.3 µs per point-step, the 6,400-point step
 # 2.02 -> 1.79 re-mapped and 0.246 -> 0.225 not, the 16-point column unchanged; results bit-identical.
 CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
+
+
+# Reverse mode re-runs each (checkpointed) step before transposing it; the LME Newton loop's root (λ, p, r, J at
+# the last iterate, stop_gradient'd: no derivative of its own) is kept from that re-run instead of iterated
+# again: the checkpointed gradient (jitted, alternated with the revision before, 7 rounds) 12.09 -> 11.60 µs per
+# point-step on the 400-point column, 14.18 -> 13.45 on the 16-point one (medians of pairs -3.4 %, -5.5 %),
+# bit-identical, for P (K + 2d + 3) more numbers per step of a chunk in memory (~30 % of a step's saved state).
+KEPT = "otmjax_kept"
+STEP_REMAT_POLICY = jax.checkpoint_policies.save_only_these_names(KEPT)
+
+
+def kept(tree):
+    """``tree`` marked for ``STEP_REMAT_POLICY`` to keep in reverse mode (an identity otherwise)."""
+    return jax.tree_util.tree_map(lambda x: checkpoint_name(x, KEPT), tree)
 
 
 def compiler_options():

@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from .kernels import row_sums
+from .kernels import kept, row_sums
 
 # Newton iteration cap. Measured cold starts (λ0 = 0) to |r| <= 1e-10 m, float64, h = 1 m, thousands of
 # random points >= 0.02 h inside a regular node grid, most over all points: γ = 0.8 / 1.8 / 4 take
@@ -232,9 +232,9 @@ def lme_shape_functions(
     if lam0 is None:
         lam0 = jnp.zeros_like(x_p)
     sg = jax.lax.stop_gradient
-    (lam_loop, p, r, jac), iterations = _converge(
+    (lam_loop, p, r, jac), iterations = kept(_converge(
         _offsets(sg(x_p), sg(x_nodes), neighbors, mask, sg(beta)), sg(lam0), tol, max_iter
-    )
+    ))  # kept by reverse mode's re-run of a step, not iterated again
     # One differentiable Newton step from the converged λ: exact implicit derivatives at the root.
     lam = _polish(x_p, x_nodes, beta, neighbors, mask, lam_loop, r, jac)
     dx, outer, base = _offsets(x_p, x_nodes, neighbors, mask, beta)
