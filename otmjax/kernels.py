@@ -45,7 +45,7 @@ def compiler_options():
 
 def jit(fn, **jitkwargs):
     """``eqx.filter_jit(fn)`` compiled with ``compiler_options()`` where it is a top-level program (called
-    eagerly or under an eager ``jax.vmap``). Staged into another program (a user's ``jax.jit``, a scan,
+    on concrete arrays). Staged into another program (a user's ``jax.jit``, a scan,
     ``jax.checkpoint``, and an eager ``jax.grad``, whose linearization stages the call) JAX refuses options
     on the nested jit: there it is traced plainly and the enclosing program's options apply (``calibrate``'s
     and ``sample_posterior``'s compiled iterations pass ``compiler_options()``; for a gradient of your own,
@@ -57,8 +57,8 @@ def jit(fn, **jitkwargs):
     @functools.wraps(fn)
     def call(*args, **kwargs):
         options = compiler_options()
-        if options is None:
-            return plain(*args, **kwargs)
+        if options is None or any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves((args, kwargs))):
+            return plain(*args, **kwargs)  # traced: staged, nearly always (a failed try re-traces at every call)
         if "fn" not in tuned:
             tuned["fn"] = eqx.filter_jit(fn, compiler_options=options, **jitkwargs)
         try:
