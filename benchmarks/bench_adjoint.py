@@ -12,7 +12,9 @@ peak resident set (VmHWM), and the baseline is the resident set after imports an
 is the first call (tracing, compiling, running); "again" a second call of the same function (running only).
 "ratios": the forward run (``Plain()``, as the forward rows) and the checkpointed gradient alternated three
 times in one process, on this column (10⁵ steps) and on the same column at 0.05 m (400 points, 2,000 steps);
-``--only-ratios`` re-runs just those.
+``--only-ratios`` re-runs just those (keeping the other rows and their machine, under "rows_machine"). The
+gradient is an eager ``jax.grad`` through ``simulate``, so its runner compiles without our compiler options
+(JAX refuses them on the staged call: ``otmjax.kernels.jit``), while the forward run's host loop has them.
 """
 
 from __future__ import annotations
@@ -135,7 +137,7 @@ def main(only_ratios: bool = False):
     if only_ratios:  # the rows kept from the last full run
         previous = json.loads((RESULTS / "adjoint.json").read_text())
         write_results("adjoint", {"machine": {"x64": True}, "rows": previous["rows"], "ratios": ratios(),
-                                  "notes": __doc__})
+                                  "rows_machine": previous.get("rows_machine", previous["machine"]), "notes": __doc__})
         return
     rows = []
     for mode, n in RUNS:

@@ -64,6 +64,7 @@ def main():
     import jax.numpy as jnp
 
     import otmjax
+    from otmjax.kernels import compiler_options
     from otmjax.sweep import members, traced_run
 
     scene, params, batch, kwargs = setup()
@@ -86,7 +87,8 @@ def main():
     report["sharded_max_abs_diff_pa"] = float(np.max(np.abs(np.array(sharded["pw"]) - pw_sweep)))
     print(f"sweep, 2 host devices: compile {sharded['compile_s']:.1f} s, run {sharded['run_s']:.2f} s", flush=True)
 
-    single = jax.jit(lambda k, tau0: traced_run(scene, params.replace(k=k, tau0=tau0), **kwargs).probes["z=1"]["pw"])
+    single = jax.jit(lambda k, tau0: traced_run(scene, params.replace(k=k, tau0=tau0), **kwargs).probes["z=1"]["pw"],
+                     compiler_options=compiler_options())  # as the sweep's program
     clock = stopwatch()  # one-shot timings: the whole loop of 64 calls, not a median
     compiled = single.lower(jnp.asarray(KS[0]), jnp.asarray(TAUS[0])).compile()
     compile_s = clock()

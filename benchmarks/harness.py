@@ -31,9 +31,12 @@ def stopwatch():
 
 
 def timed(fn, *args, repeats: int = 5):
-    """(compile seconds, median run seconds, all run seconds, output) of ``jax.jit(fn)`` on ``args``."""
+    """(compile seconds, median run seconds, all run seconds, output) of ``jax.jit(fn)`` on ``args``, compiled
+    with the options our top-level programs use (``otmjax.kernels.compiler_options()``)."""
+    from otmjax.kernels import compiler_options
+
     clock = stopwatch()
-    compiled = jax.jit(fn).lower(*args).compile()
+    compiled = jax.jit(fn, compiler_options=compiler_options()).lower(*args).compile()
     compile_s = clock()
     out = jax.block_until_ready(compiled(*args))
     runs = []

@@ -52,6 +52,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     from otmjax import make_step
+    from otmjax.kernels import compiler_options
 
     opts = {"remap": {"remap_every": 1, "neighbor_every": 10}, "no_remap": {"remap_every": 0}}[args.mode]
     scene, params = block(args.side, **opts)
@@ -67,7 +68,7 @@ def main(argv=None):
         with jax.profiler.trace(trace_dir, create_perfetto_trace=True):
             jax.block_until_ready(run(state))
         kernels = _kernel_times(trace_dir, args.steps)
-    compiled = jax.jit(run).lower(state).compile()
+    compiled = jax.jit(run, compiler_options=compiler_options()).lower(state).compile()  # as step.run compiles
     hlo = compiled.compiled.as_text() if hasattr(compiled, "compiled") else str(compiled)
     lines = {}
     for line in hlo.splitlines():

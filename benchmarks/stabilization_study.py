@@ -30,7 +30,7 @@
 - **cut_hardening** (session 20, ~28 min): the same at h, h/2 and h/4 to 5 s with hardening H = 0.5 MPa (above
   the Rudnicki-Rice bound of the non-associated cone): whether the cut converges once its band has a width
   (the reaction does at 5 s; the peak pw at the strip's edge, a corner singularity, does not).
-- **cut_far** (session 21, ~45 min): both laws (H = 0 and 0.5 MPa) at h, h/2, h/4 to 5 s, the field's rms
+- **cut_far** (session 21, ~30 min): both laws (H = 0 and 0.5 MPa) at h, h/2, h/4 to 5 s, the field's rms
   difference from the next refinement also away from the strip's two top corners (beyond 2 h), where pw is
   singular; the points' pw kept in results/stabilization_study_cut_far.npz.
 - **infsup** (session 18): the layouts' numerical inf-sup test (``otmjax.infsup``): min λ of the whole layout
@@ -382,7 +382,7 @@ def _cut_compare(coarse_snaps, fine_snaps, h=None):
         e = pw - _sample(fx, fpw, x)
         far = None
         if h is not None:  # the corners where the rigid strip meets the cut face and the free top, moved down with it
-            top = CUT_SIZE - float(cut_params().load) * coarse["t"] / CUT_RAMP
+            top = CUT_SIZE - float(cut_params().load) * min(coarse["t"] / CUT_RAMP, 1.0)
             corners = np.array([[0.0, top], [CUT_STRIP, top]])
             away = (((x[:, None] - corners[None]) ** 2).sum(-1) > (2 * h) ** 2).all(axis=1)
             far = float(np.sqrt(np.mean(e[away] ** 2)) / 1e3)

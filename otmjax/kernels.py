@@ -1,8 +1,10 @@
-"""Performance kernels: how the sums over the neighbour table are laid out for XLA on CPU.
+"""Performance kernels: how the sums over the neighbour table are laid out for XLA on CPU, how our programs
+are compiled (``jit``, ``compiler_options``) and what reverse mode keeps when it re-runs a step (``kept``).
 
 Everything here computes what its plain ``jnp`` form would (round-off apart); each trick carries a one-line
-why and the measurement that chose it. The physics never calls this module directly: it calls the
-``Stencil`` (``otmjax.stencil``), whose two implementations (scatter-add; read by node) are built on these.
+why and the measurement that chose it. The physics calls the sums through the ``Stencil``
+(``otmjax.stencil``), whose two implementations (scatter-add; read by node) are built on these; the LME marks
+its Newton root with ``kept``.
 Arrays: ``N (P, K)``, ``dN (P, K, d)`` (exactly zero in padded slots), ``nbr (P, K)`` node indices.
 """
 
@@ -28,52 +30,70 @@ CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
 # the last iterate, stop_gradient'd: no derivative of its own) is kept from that re-run instead of iterated
 # again: the checkpointed gradient (jitted, alternated with the revision before, 7 rounds) 12.09 -> 11.60 µs per
 # point-step on the 400-point column, 14.18 -> 13.45 on the 16-point one (medians of pairs -3.4 %, -5.5 %),
-# bit-identical, for P (K + 2d + 3) more numbers per step of a chunk in memory (~30 % of a step's saved state).
+# bit-identical, for P (K + 2d + d(d+1)/2) more numbers per step of a chunk in memory (~30 % of a step's saved
+# state in 2-D).
 KEPT = "otmjax_kept"
 STEP_REMAT_POLICY = jax.checkpoint_policies.save_only_these_names(KEPT)
 
 
 def kept(tree):
     """``tree`` marked for ``STEP_REMAT_POLICY`` to keep in reverse mode (an identity otherwise)."""
-    return jax.tree_util.tree_map(lambda x: checkpoint_name(x, KEPT), tree)
+    return checkpoint_name(tree, KEPT)
 
 
 def compiler_options():
-    """The options our top-level programs compile with on this process's default backend (None off CPU)."""
-    return dict(CPU_OPTIONS) if jax.default_backend() == "cpu" else None
+    """The options our top-level programs compile with on this process's default backend: ``CPU_OPTIONS`` on
+    a CPU whose XLA knows them, else None (read when called, not at import: a ``jax.distributed`` process
+    initializes its backend later)."""
+    options = _options_for(jax.default_backend())
+    return None if options is None else dict(options)
+
+
+@functools.cache
+def _options_for(backend):
+    if backend != "cpu":
+        return None
+    try:  # an XLA without the option refuses it by name ("No such compile option"): compile without it then
+        jax.jit(lambda x: x + 1, compiler_options=CPU_OPTIONS).lower(jnp.zeros(())).compile()
+    except Exception:  # noqa: BLE001 (whatever this XLA raises for an unknown option)
+        return None
+    return CPU_OPTIONS
 
 
 def jit(fn, **jitkwargs):
-    """``eqx.filter_jit(fn)`` compiled with ``compiler_options()`` where it is a top-level program (called
-    on concrete arrays). Staged into another program (a user's ``jax.jit``, a scan,
-    ``jax.checkpoint``, and an eager ``jax.grad``, whose linearization stages the call) JAX refuses options
-    on the nested jit: there it is traced plainly and the enclosing program's options apply (``calibrate``'s
-    and ``sample_posterior``'s compiled iterations pass ``compiler_options()``; for a gradient of your own,
-    ``jax.jit(jax.grad(f), compiler_options=otmjax.kernels.compiler_options())``). The backend is read at the
-    first call, not at import (a ``jax.distributed`` process initializes it later)."""
+    """``eqx.filter_jit(fn)`` compiled with ``compiler_options()`` where it is a top-level program (called on
+    concrete arrays). Called on tracers (inside a user's ``jax.jit``, a scan, ``jax.checkpoint``, an eager
+    ``jax.grad``, whose linearization stages the call, and also an eager ``jax.jvp`` or ``jax.vmap``) it is
+    traced plainly: JAX refuses options on a nested jit, and the enclosing program's options apply
+    (calibrate's Adam iterate, the least-squares steps, the NUTS run and the sweep's program pass
+    ``compiler_options()``; for a gradient of your own, ``jax.jit(jax.grad(f),
+    compiler_options=otmjax.kernels.compiler_options())``). ``call.tuned`` holds the program with options
+    once a call has used it."""
     plain = eqx.filter_jit(fn, **jitkwargs)
-    tuned = {}
+
+    def tuned(options):
+        if call.tuned is None:
+            call.tuned = eqx.filter_jit(fn, compiler_options=options, **jitkwargs)
+        return call.tuned
 
     @functools.wraps(fn)
     def call(*args, **kwargs):
         options = compiler_options()
         if options is None or any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves((args, kwargs))):
             return plain(*args, **kwargs)  # traced: staged, nearly always (a failed try re-traces at every call)
-        if "fn" not in tuned:
-            tuned["fn"] = eqx.filter_jit(fn, compiler_options=options, **jitkwargs)
         try:
-            return tuned["fn"](*args, **kwargs)
-        except ValueError as error:  # raised as the nested call is staged, before it adds anything to the trace
-            if "can only be passed to top-level" not in str(error):
+            return tuned(options)(*args, **kwargs)
+        except ValueError as error:  # concrete arguments, staged all the same (a closure inside a user's jit):
+            if "can only be passed to top-level" not in str(error):  # JAX says so as it stages the call
                 raise
         return plain(*args, **kwargs)
 
     def lower(*args, **kwargs):
         """The top-level program (``.compile().compiled.as_text()``: what XLA made of it)."""
         options = compiler_options()
-        return (plain if options is None else eqx.filter_jit(fn, compiler_options=options, **jitkwargs)).lower(
-            *args, **kwargs)
+        return (plain if options is None else tuned(options)).lower(*args, **kwargs)
 
+    call.tuned = None
     call.lower = lower
     return call
 
