@@ -16,13 +16,12 @@ benchmarks/results/profile_reverse.json.
 from __future__ import annotations
 
 import collections
-import re
 import tempfile
 
 import jax
 
 from benchmarks.harness import parser, stopwatch, write_results
-from benchmarks.profile_step import _kernel_times
+from benchmarks.profile_step import _kernel_times, kernel_ops
 
 
 def main(argv=None):
@@ -64,18 +63,8 @@ def main(argv=None):
             jax.block_until_ready(fn(x))
         kernels_us = _kernel_times(trace_dir, n)
     hlo = fn.lower(x).compile().as_text()
-    lines = {}
-    for line in hlo.splitlines():
-        m = re.match(r"\s*(?:ROOT )?%?([\w.\-]+) = ", line)
-        if m:
-            lines[m.group(1)] = line
     parts = collections.Counter()
-    for name, us in kernels_us.items():
-        line = lines.get(name)
-        if line is None or re.search(r"\b(conditional|while)\(", line):
-            continue  # not a kernel of the program, or a container whose insides are counted
-        m = re.search(r'op_name="([^"]*)"', line)
-        op = m.group(1) if m else ""
+    for us, _, op in kernel_ops(kernels_us, hlo):
         sweep = ("recomputed" if "rematted_computation" in op else "transpose" if "transpose(" in op
                  else "forward sweep" if "jvp(" in op else "unlabelled" if not args.forward else "forward")
         scope = next((s for s in ("lme/while", "lme", "search") if f"/{s}/" in op), "rest")

@@ -44,6 +44,24 @@ def _kernel_times(trace_dir, steps):
     return total
 
 
+def kernel_ops(kernels, hlo):
+    """(µs per step, kernel name, op name) of each kernel of the compiled program ``hlo`` (its text) in the
+    profile ``kernels`` (``_kernel_times``); containers (while, conditional), whose insides are counted, left out."""
+    lines = {}
+    for line in hlo.splitlines():
+        m = re.match(r"\s*(?:ROOT )?%?([\w.\-]+) = ", line)
+        if m:
+            lines[m.group(1)] = line
+    out = []
+    for name, us in kernels.items():
+        line = lines.get(name)
+        if line is None or re.search(r"\b(conditional|while)\(", line):
+            continue  # not a kernel of the program, or a container
+        m = re.search(r'op_name="([^"]*)"', line)
+        out.append((us, name, m.group(1) if m else ""))
+    return out
+
+
 def main(argv=None):
     ap = parser(__doc__)
     ap.add_argument("--mode", default="remap", choices=("remap", "no_remap"))
@@ -52,7 +70,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     from otmjax import make_step
-    from otmjax.kernels import compiler_options
+    from otmjax.adjoint import _jit_chunk
+    from otmjax.integrators import get as get_integrator
 
     opts = {"remap": {"remap_every": 1, "neighbor_every": 10}, "no_remap": {"remap_every": 0}}[args.mode]
     scene, params = block(args.side, **opts)
@@ -68,20 +87,11 @@ def main(argv=None):
         with jax.profiler.trace(trace_dir, create_perfetto_trace=True):
             jax.block_until_ready(run(state))
         kernels = _kernel_times(trace_dir, args.steps)
-    compiled = jax.jit(run, compiler_options=compiler_options()).lower(state).compile()  # as step.run compiles
-    hlo = compiled.compiled.as_text() if hasattr(compiled, "compiled") else str(compiled)
-    lines = {}
-    for line in hlo.splitlines():
-        m = re.match(r"\s*(?:ROOT )?%?([\w.\-]+) = ", line)
-        if m:
-            lines[m.group(1)] = line
+    # the program step.run ran (kernels.jit's, with our compiler options), so the kernel names match
+    hlo = _jit_chunk.lower(get_integrator("leapfrog"), step.model, params, state, 1e-5, args.steps).compile() \
+        .compiled.as_text()
     by_scope, top = collections.Counter(), collections.defaultdict(list)
-    for name, us in kernels.items():
-        line = lines.get(name)
-        if line is None or re.search(r"\b(conditional|while)\(", line):
-            continue  # not a kernel of the chunk, or a container whose insides are counted
-        m = re.search(r'op_name="([^"]*)"', line)
-        op = m.group(1) if m else ""
+    for us, name, op in kernel_ops(kernels, hlo):
         scope = next((sc for sc in SCOPES if f"/{sc}/" in op + "/"), "other")
         by_scope[scope] += us
         top[scope].append((us, name, op.rsplit("/", 1)[-1]))
