@@ -50,8 +50,8 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.harness import parser, stopwatch, write_results
-from otmjax.scenes.vertical_cut import vertical_cut
+from benchmarks.harness import RESULTS, parser, stopwatch, write_results
+from otmjax.scenes.vertical_cut import cut_params, vertical_cut
 from otmjax.stabilization import field_roughness
 
 COLUMN_STRATEGIES = ("none", "adaptive", "local", "local-linear", "projection", "stable-pairing")
@@ -371,8 +371,6 @@ def _cut_compare(coarse_snaps, fine_snaps, h=None):
     """{t: (coarse roughness, fine roughness, rms and max of coarse − fine at the coarse points, coarse and fine
     max pw, rms of coarse − fine at the coarse points farther than 2 ``h`` from both of the strip's top corners
     (None without ``h``))} [kPa], the fine field read at each coarse point from its 4 nearest."""
-    from otmjax.scenes.vertical_cut import cut_params
-
     out = {}
     for coarse, fine in zip(coarse_snaps, fine_snaps):
         if coarse["t"] == 0.0:
@@ -500,13 +498,20 @@ def cut_hardening(t_end=5.0, hardening=CUT_HARDENING):
     the reaction converge once the continuum problem keeps its ellipticity (H = 0 does not: cut_h4)."""
     out = {"hardening_pa": hardening, "t_end": t_end}
     runs = _cut_refinements((12, 24, 48), t_end, out, hardening=hardening)
-    for coarse, fine in ((12, 24), (24, 48)):
-        for t, (rough, rough_fine, rms, big, peak, peak_fine, _) in _cut_compare(runs[coarse][0], runs[fine][0]).items():
-            out[f"{coarse}_vs_{fine}_t={t:g}"] = {"roughness_kpa": rough, "roughness_fine_kpa": rough_fine,
-                                                 "rms_kpa": rms, "max_kpa": big, "max_pw_kpa": peak,
-                                                 "max_pw_fine_kpa": peak_fine}
-            print(coarse, fine, t, out[f"{coarse}_vs_{fine}_t={t:g}"], flush=True)
+    _refinement_rows(runs, out, hardening)
     return out
+
+
+def _refinement_rows(runs, out, hardening):
+    """``out["{coarse}_vs_{fine}_t={t}"]``: ``_cut_compare`` of each run against the next refinement (12 vs 24, 24
+    vs 48 cells), the corners excluded at 2 h of the coarser spacing."""
+    for coarse, fine in ((12, 24), (24, 48)):
+        for t, (rough, rough_fine, rms, big, peak, peak_fine, far) in _cut_compare(
+                runs[coarse][0], runs[fine][0], CUT_SIZE / coarse).items():
+            out[f"{coarse}_vs_{fine}_t={t:g}"] = {"roughness_kpa": rough, "roughness_fine_kpa": rough_fine,
+                                                 "rms_kpa": rms, "rms_beyond_2h_of_corners_kpa": far, "max_kpa": big,
+                                                 "max_pw_kpa": peak, "max_pw_fine_kpa": peak_fine}
+            print(hardening, coarse, fine, t, out[f"{coarse}_vs_{fine}_t={t:g}"], flush=True)
 
 
 def cut_far(t_end=5.0):
@@ -522,16 +527,8 @@ def cut_far(t_end=5.0):
             for snap in run[0]:
                 arrays[f"H{hardening:g}_c{cells}_t{snap['t']:g}_x"] = np.asarray(snap["points_x"])
                 arrays[f"H{hardening:g}_c{cells}_t{snap['t']:g}_pw"] = np.asarray(snap["points_pw"])
-        for coarse, fine in ((12, 24), (24, 48)):
-            h = CUT_SIZE / coarse
-            for t, (rough, rough_fine, rms, big, peak, peak_fine, far) in _cut_compare(
-                    runs[coarse][0], runs[fine][0], h).items():
-                law[f"{coarse}_vs_{fine}_t={t:g}"] = {"rms_kpa": rms, "rms_beyond_2h_of_corners_kpa": far,
-                                                      "max_kpa": big, "roughness_kpa": rough,
-                                                      "roughness_fine_kpa": rough_fine, "max_pw_kpa": peak,
-                                                      "max_pw_fine_kpa": peak_fine}
-                print(hardening, coarse, fine, t, law[f"{coarse}_vs_{fine}_t={t:g}"], flush=True)
-    np.savez_compressed(Path(__file__).parent / "results" / "stabilization_study_cut_far.npz", **arrays)
+        _refinement_rows(runs, law, hardening)
+    np.savez_compressed(RESULTS / "stabilization_study_cut_far.npz", **arrays)
     return out
 
 
